@@ -1,0 +1,131 @@
+"""Link-versus-obstacle collision checks with Pinocchio's FCL layer (coal).
+
+Obstacles live in the arm's plane and are extruded along z into prisms tall
+enough to meet every link: a circle becomes a ``coal.Cylinder`` on the z axis,
+a box a ``coal.Box`` rotated about z.  A link's cylinder lies in the plane, so
+its distance to such a prism is the planar distance between the cylinder's
+rectangular footprint and the obstacle's outline; ``tests/test_collision.py``
+holds the checker against that exact planar distance and against python-fcl.
+
+A whole batch of configurations is checked by ``pin.computeCollisionsInParallel``
+(one boolean per configuration).  Only the lanes found in collision are then
+examined one by one to learn which link hit which obstacle: that is event
+handling, not the per-step path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from armrl.robot import Arm
+
+OBSTACLE_HEIGHT = 2.0
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A named obstacle in the arm's plane.
+
+    Attributes
+    ----------
+    name
+        Reported in ``info["hit"]`` when a link touches it.
+    kind
+        ``"circle"`` or ``"box"``.
+    center
+        Centre ``(x, y)`` in metres.
+    radius
+        Circle radius (m); unused for boxes.
+    size
+        Box side lengths ``(width, height)`` (m) before rotation; unused for circles.
+    angle
+        Box rotation about z (rad).
+    """
+
+    name: str
+    kind: str
+    center: tuple[float, float]
+    radius: float = 0.0
+    size: tuple[float, float] = (0.0, 0.0)
+    angle: float = 0.0
+
+    def contains(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Whether points ``(..., 2)`` lie within ``margin`` of the obstacle."""
+        d = np.asarray(xy, float) - np.asarray(self.center)
+        if self.kind == "circle":
+            return np.linalg.norm(d, axis=-1) <= self.radius + margin
+        c, s = np.cos(self.angle), np.sin(self.angle)
+        local = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
+        outside = np.maximum(np.abs(local) - np.asarray(self.size) / 2, 0.0)
+        return np.linalg.norm(outside, axis=-1) <= margin
+
+    def geometry(self, z: float) -> pin.GeometryObject:
+        """The obstacle as a Pinocchio geometry object fixed in the world."""
+        if self.kind == "circle":
+            shape = coal.Cylinder(self.radius, OBSTACLE_HEIGHT)
+        else:
+            shape = coal.Box(self.size[0], self.size[1], OBSTACLE_HEIGHT)
+        placement = pin.SE3(pin.utils.rotate("z", self.angle),
+                            np.array([self.center[0], self.center[1], z]))
+        return pin.GeometryObject(f"obstacle:{self.name}", 0, 0, placement, shape)
+
+
+class CollisionChecker:
+    """Batched collision checks of an arm against fixed obstacles.
+
+    Parameters
+    ----------
+    arm
+        The arm; its collision geometry is copied, never modified.
+    obstacles
+        The scene's obstacles.
+    threads
+        Threads for ``pin.computeCollisionsInParallel``.
+    """
+
+    def __init__(self, arm: Arm, obstacles: tuple[Obstacle, ...], threads: int = 1) -> None:
+        self.arm, self.obstacles, self.threads = arm, obstacles, threads
+        gm = arm.collision_model.copy()
+        link_ids = [i for i, g in enumerate(gm.geometryObjects) if g.parentJoint != 0]
+        self.link_joint = np.array([gm.geometryObjects[i].parentJoint - 1 for i in link_ids])
+        obstacle_ids = [gm.addGeometryObject(o.geometry(arm.plane_z)) for o in obstacles]
+        self.pairs = []  # (link joint index, obstacle index) per collision pair
+        for li, gid in zip(self.link_joint, link_ids):
+            for oi, oid in enumerate(obstacle_ids):
+                gm.addCollisionPair(pin.CollisionPair(gid, oid))
+                self.pairs.append((int(li), oi))
+        self.geometry_model = gm
+        self.geometry_data = gm.createData()
+        self._pool: pin.GeometryPool | None = None
+
+    def any_collision(self, q: np.ndarray) -> np.ndarray:
+        """Which configurations of a C-contiguous ``(B, n)`` batch touch an obstacle, ``(B,)``."""
+        if not self.pairs:
+            return np.zeros(q.shape[0], dtype=bool)
+        if self._pool is None:
+            self._pool = pin.GeometryPool(self.arm.model, self.geometry_model, max(self.threads, 1))
+        return np.asarray(pin.computeCollisionsInParallel(self.threads, self._pool, q.T, True),
+                          dtype=bool)
+
+    def first_contact(self, q: np.ndarray) -> tuple[int, int]:
+        """For one configuration ``(n,)``: ``(joint index, obstacle index)`` of a touching pair,
+        or ``(-1, -1)`` when nothing touches."""
+        gm, gd = self.geometry_model, self.geometry_data
+        if not self.pairs:
+            return -1, -1
+        pin.computeCollisions(self.arm.model, self.arm.data, gm, gd, np.asarray(q, float), True)
+        for k, result in enumerate(gd.collisionResults):
+            if result.isCollision():
+                return self.pairs[k]
+        return -1, -1
+
+    def distances(self, q: np.ndarray) -> np.ndarray:
+        """Signed distances (m) of every (link, obstacle) pair for one configuration, in the
+        order of :attr:`pairs`; negative values are penetration depths."""
+        gm, gd = self.geometry_model, self.geometry_data
+        pin.computeDistances(self.arm.model, self.arm.data, gm, gd, np.asarray(q, float))
+        return np.array([r.min_distance for r in gd.distanceResults])

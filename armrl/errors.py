@@ -1,0 +1,15 @@
+"""Exceptions raised for bad input files and configurations."""
+
+from __future__ import annotations
+
+
+class URDFError(ValueError):
+    """A URDF file that armrl cannot load; the message names the file and the fault."""
+
+
+class SceneError(ValueError):
+    """A scene file that armrl cannot load; the message names the file and the key."""
+
+
+class ConfigError(ValueError):
+    """A configuration value that is missing, unknown or out of range; the message names the key."""

@@ -1,0 +1,494 @@
+"""Planar serial arms loaded from URDF: :func:`load_arm` and :class:`Arm`.
+
+The URDF is checked twice.  First as XML, before Pinocchio sees it, so that
+every fault a user can make in a file gets a :class:`~armrl.errors.URDFError`
+naming the file: entity declarations (an XML bomb fails at once), joint types
+other than ``revolute`` and ``fixed``, a branching chain, missing limits,
+non-finite numbers, moving links without mass, ``<capsule>`` tags (urdfdom
+silently drops them), and mesh paths that leave the URDF's folder.  Then the
+Pinocchio model is checked: every joint axis must be parallel to the world z
+axis at the zero configuration, so the arm moves in the x-y plane.
+
+Dynamics are Pinocchio's ABA (``pin.aba`` for one state,
+``pin.abaInParallel`` for a batch); kinematics of a batch are evaluated with
+numpy from the model's joint placements and agree with
+``pin.forwardKinematics`` to rounding (see ``tests/test_robot.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from armrl.errors import URDFError
+
+MAX_URDF_BYTES = 5_000_000
+_AXIS_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class LinkCylinder:
+    """A collision cylinder of a moving link, as seen in the arm's plane.
+
+    Attributes
+    ----------
+    name
+        The Pinocchio geometry object's name.
+    joint
+        Index (0-based, over the arm's joints) of the joint that moves it.
+    start, end
+        Ends of the cylinder's axis in the joint's frame, metres ``(3,)``.
+    radius
+        Cylinder radius in metres.
+    """
+
+    name: str
+    joint: int
+    start: np.ndarray
+    end: np.ndarray
+    radius: float
+
+
+def _floats(text: str | None, count: int, what: str, path: Path) -> list[float]:
+    try:
+        values = [float(v) for v in (text or "").split()]
+    except ValueError:
+        raise URDFError(f"{path}: {what}: not a list of numbers: {text!r}") from None
+    if len(values) != count:
+        raise URDFError(f"{path}: {what}: expected {count} numbers, got {text!r}")
+    if not all(math.isfinite(v) for v in values):
+        raise URDFError(f"{path}: {what}: non-finite number in {text!r}")
+    return values
+
+
+def _number(elem: ET.Element, attr: str, what: str, path: Path) -> float:
+    if attr not in elem.attrib:
+        raise URDFError(f"{path}: {what}: missing attribute '{attr}'")
+    return _floats(elem.attrib[attr], 1, f"{what} {attr}", path)[0]
+
+
+def _parse_xml(path: Path) -> ET.Element:
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise URDFError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise URDFError(f"{path}: cannot read: {exc}") from None
+    if size > MAX_URDF_BYTES:
+        raise URDFError(f"{path}: file is {size} bytes, larger than the {MAX_URDF_BYTES} allowed")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise URDFError(f"{path}: cannot read: {exc}") from None
+    if b"<!DOCTYPE" in raw.upper() or b"<!ENTITY" in raw.upper():
+        raise URDFError(f"{path}: DOCTYPE and ENTITY declarations are not allowed in a URDF")
+    try:
+        root = ET.fromstring(raw)
+    except ET.ParseError as exc:
+        raise URDFError(f"{path}: malformed XML: {exc}") from None
+    if root.tag != "robot":
+        raise URDFError(f"{path}: root element is <{root.tag}>, expected <robot>")
+    return root
+
+
+def _check_origin(elem: ET.Element, what: str, path: Path) -> None:
+    origin = elem.find("origin")
+    if origin is not None:
+        _floats(origin.get("xyz", "0 0 0"), 3, f"{what} origin xyz", path)
+        _floats(origin.get("rpy", "0 0 0"), 3, f"{what} origin rpy", path)
+
+
+def _check_geometry(link: ET.Element, path: Path) -> None:
+    name = link.get("name")
+    for tag in ("visual", "collision"):
+        for k, item in enumerate(link.findall(tag)):
+            what = f"link '{name}' {tag} {k}"
+            _check_origin(item, what, path)
+            geom = item.find("geometry")
+            shapes = list(geom) if geom is not None else []
+            if len(shapes) != 1:
+                raise URDFError(f"{path}: {what}: <geometry> must hold exactly one shape")
+            shape = shapes[0]
+            if shape.tag == "capsule":
+                raise URDFError(f"{path}: {what}: <capsule> is not parsed by urdfdom (it would "
+                                "silently vanish); use <cylinder>")
+            if shape.tag == "cylinder":
+                for attr in ("radius", "length"):
+                    if _number(shape, attr, f"{what} cylinder", path) <= 0:
+                        raise URDFError(f"{path}: {what}: cylinder {attr} must be > 0")
+            elif shape.tag == "sphere":
+                if _number(shape, "radius", f"{what} sphere", path) <= 0:
+                    raise URDFError(f"{path}: {what}: sphere radius must be > 0")
+            elif shape.tag == "box":
+                if min(_floats(shape.get("size"), 3, f"{what} box size", path)) <= 0:
+                    raise URDFError(f"{path}: {what}: box sizes must be > 0")
+            elif shape.tag == "mesh":
+                if tag == "collision":
+                    raise URDFError(f"{path}: {what}: mesh collision geometry is not supported; "
+                                    "use cylinders, boxes or spheres")
+                _check_mesh(shape.get("filename"), what, path)
+            else:
+                raise URDFError(f"{path}: {what}: unknown shape <{shape.tag}>")
+
+
+def _check_mesh(filename: str | None, what: str, path: Path) -> None:
+    if not filename:
+        raise URDFError(f"{path}: {what}: mesh without filename")
+    if "://" in filename and not filename.startswith("file://"):
+        raise URDFError(f"{path}: {what}: mesh URI {filename!r} is not supported; "
+                        "give a path relative to the URDF")
+    rel = filename.removeprefix("file://")
+    folder = path.parent.resolve()
+    target = (folder / rel).resolve()
+    if os.path.isabs(rel) or not target.is_relative_to(folder):
+        raise URDFError(f"{path}: {what}: mesh path {filename!r} leaves the URDF's folder")
+    if not target.is_file():
+        raise URDFError(f"{path}: {what}: mesh file {filename!r} not found")
+
+
+def _check_inertial(link: ET.Element, path: Path) -> float:
+    """Validate ``<inertial>`` and return the link's mass (0 when absent)."""
+    inertial = link.find("inertial")
+    name = link.get("name")
+    if inertial is None:
+        return 0.0
+    _check_origin(inertial, f"link '{name}' inertial", path)
+    mass_el = inertial.find("mass")
+    if mass_el is None:
+        raise URDFError(f"{path}: link '{name}': <inertial> without <mass>")
+    mass = _number(mass_el, "value", f"link '{name}' mass", path)
+    if mass < 0:
+        raise URDFError(f"{path}: link '{name}': negative mass {mass}")
+    inertia = inertial.find("inertia")
+    if inertia is None:
+        raise URDFError(f"{path}: link '{name}': <inertial> without <inertia>")
+    keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+    ixx, ixy, ixz, iyy, iyz, izz = (_number(inertia, k, f"link '{name}' inertia", path)
+                                    for k in keys)
+    matrix = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    if np.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, abs(matrix).max()):
+        raise URDFError(f"{path}: link '{name}': inertia matrix is not positive semi-definite")
+    return mass
+
+
+def _check_structure(root: ET.Element, path: Path) -> None:
+    links = {}
+    for link in root.findall("link"):
+        name = link.get("name")
+        if not name:
+            raise URDFError(f"{path}: <link> without a name")
+        if name in links:
+            raise URDFError(f"{path}: duplicate link '{name}'")
+        links[name] = link
+    if not links:
+        raise URDFError(f"{path}: no <link> elements")
+    masses = {name: _check_inertial(link, path) for name, link in links.items()}
+    for link in links.values():
+        _check_geometry(link, path)
+
+    children: dict[str, list[tuple[str, str]]] = {name: [] for name in links}
+    parent_of: dict[str, str] = {}
+    joint_names = set()
+    for joint in root.findall("joint"):
+        name, kind = joint.get("name"), joint.get("type")
+        if not name:
+            raise URDFError(f"{path}: <joint> without a name")
+        if name in joint_names:
+            raise URDFError(f"{path}: duplicate joint '{name}'")
+        joint_names.add(name)
+        if kind not in ("revolute", "fixed"):
+            raise URDFError(f"{path}: joint '{name}' has type '{kind}'; armrl supports planar "
+                            "arms of 'revolute' (with limits) and 'fixed' joints only")
+        par, chi = joint.find("parent"), joint.find("child")
+        if par is None or chi is None:
+            raise URDFError(f"{path}: joint '{name}' needs <parent> and <child>")
+        p, c = par.get("link"), chi.get("link")
+        for role, link in (("parent", p), ("child", c)):
+            if link not in links:
+                raise URDFError(f"{path}: joint '{name}': {role} link '{link}' does not exist")
+        if c in parent_of:
+            raise URDFError(f"{path}: link '{c}' is the child of two joints")
+        parent_of[c] = p
+        children[p].append((c, kind))
+        _check_origin(joint, f"joint '{name}'", path)
+        if kind == "revolute":
+            axis = joint.find("axis")
+            xyz = _floats(axis.get("xyz") if axis is not None else "1 0 0", 3,
+                          f"joint '{name}' axis", path)
+            if np.linalg.norm(xyz) < 1e-9:
+                raise URDFError(f"{path}: joint '{name}': zero axis")
+            limit = joint.find("limit")
+            if limit is None:
+                raise URDFError(f"{path}: joint '{name}': revolute joint without <limit>")
+            lo = _number(limit, "lower", f"joint '{name}' limit", path)
+            hi = _number(limit, "upper", f"joint '{name}' limit", path)
+            if not lo < hi:
+                raise URDFError(f"{path}: joint '{name}': limit lower {lo} is not below upper {hi}")
+            for attr in ("effort", "velocity"):
+                if attr in limit.attrib and _number(limit, attr, f"joint '{name}' limit", path) <= 0:
+                    raise URDFError(f"{path}: joint '{name}': limit {attr} must be > 0")
+            if masses[c] + _fixed_subtree_mass(c, children, masses) <= 0:
+                raise URDFError(f"{path}: joint '{name}' moves link '{c}', which has no mass "
+                                "(add an <inertial> with mass > 0)")
+    roots = [name for name in links if name not in parent_of]
+    if len(roots) != 1:
+        raise URDFError(f"{path}: expected one root link, found {len(roots)}: {roots[:5]}")
+    _check_chain(roots[0], children, path)
+
+
+def _fixed_subtree_mass(link: str, children: dict[str, list[tuple[str, str]]],
+                        masses: dict[str, float]) -> float:
+    return sum(masses[c] + _fixed_subtree_mass(c, children, masses)
+               for c, kind in children[link] if kind == "fixed")
+
+
+def _moves(link: str, children: dict[str, list[tuple[str, str]]]) -> bool:
+    """Whether a revolute joint hangs anywhere below ``link``."""
+    return any(kind == "revolute" or _moves(c, children) for c, kind in children[link])
+
+
+def _check_chain(root: str, children: dict[str, list[tuple[str, str]]], path: Path) -> None:
+    count, stack = 0, [root]
+    while stack:
+        link = stack.pop()
+        moving = [c for c, kind in children[link] if kind == "revolute" or _moves(c, children)]
+        if len(moving) > 1:
+            raise URDFError(f"{path}: link '{link}' branches into {len(moving)} moving chains; "
+                            "armrl supports a single serial chain")
+        count += sum(kind == "revolute" for _, kind in children[link])
+        stack.extend(c for c, _ in children[link])
+    if count == 0:
+        raise URDFError(f"{path}: no revolute joint: nothing moves")
+
+
+class Arm:
+    """A planar serial arm: Pinocchio model, collision geometry and kinematics.
+
+    Parameters
+    ----------
+    path
+        The URDF file.  Prefer :func:`load_arm`.
+    gravity
+        World gravity ``(3,)`` in m/s^2.  Zero by default: the arm moves in the
+        horizontal plane, where gravity does no work anyway.
+    tip_frame
+        Name of the frame whose origin is the end effector.  By default the
+        frame of a fixed leaf link on the last moving link farthest from the
+        last joint; failing that, the far end of the last link's collision
+        cylinder.
+
+    Attributes
+    ----------
+    model, collision_model, visual_model
+        Pinocchio's kinematic model and geometry models.
+    n_joints, joint_names, lower, upper, effort, velocity_limit
+        The moving joints and their URDF limits, as numpy arrays.
+    cylinders
+        The :class:`LinkCylinder` of every collision cylinder.
+    """
+
+    def __init__(self, path: str | os.PathLike, gravity=(0.0, 0.0, 0.0),
+                 tip_frame: str | None = None) -> None:
+        self.path = Path(path)
+        _check_structure(_parse_xml(self.path), self.path)
+        try:
+            model, collision, visual = pin.buildModelsFromUrdf(
+                str(self.path), str(self.path.parent),
+                geometry_types=[pin.GeometryType.COLLISION, pin.GeometryType.VISUAL])
+        except Exception as exc:  # Pinocchio raises plain RuntimeError / ValueError
+            raise URDFError(f"{self.path}: Pinocchio cannot load it: {exc}") from None
+        model.gravity.linear = np.asarray(gravity, dtype=float)
+        self.model, self.collision_model, self.visual_model = model, collision, visual
+        self.data = model.createData()
+        self.n_joints = model.nv
+        self.joint_names = [model.names[j] for j in range(1, model.njoints)]
+        self.lower = model.lowerPositionLimit.copy()
+        self.upper = model.upperPositionLimit.copy()
+        self.effort = model.effortLimit.copy()
+        self.velocity_limit = model.velocityLimit.copy()
+        self._placements = [model.jointPlacements[j] for j in range(1, model.njoints)]
+        self._rot0 = np.array([p.rotation for p in self._placements])
+        self._pos0 = np.array([p.translation for p in self._placements])
+        self._axes = self._check_planar()
+        self.cylinders = self._cylinders()
+        self.tip_joint, self.tip_local = self._tip(tip_frame)
+        self.plane_z = float(self.joint_frames(np.zeros(self.n_joints))[1][0, 2])
+        self._pool: pin.ModelPool | None = None
+
+    # -- model checks ---------------------------------------------------------------------------
+    def _check_planar(self) -> np.ndarray:
+        model = self.model
+        if model.nq != model.nv or model.njoints - 1 != model.nv:
+            raise URDFError(f"{self.path}: expected one degree of freedom per joint")
+        for j in range(1, model.njoints):
+            if model.parents[j] != j - 1:
+                raise URDFError(f"{self.path}: joints do not form one chain")
+        data = model.createData()
+        q0 = pin.neutral(model)
+        jac = pin.computeJointJacobians(model, data, q0)
+        axes = []
+        for k in range(model.nv):
+            w = jac[3:, k]
+            if abs(abs(w[2]) - 1.0) > _AXIS_TOL or np.linalg.norm(w[:2]) > _AXIS_TOL:
+                raise URDFError(f"{self.path}: joint '{model.names[k + 1]}' turns about "
+                                f"{np.round(w, 6).tolist()} in the world frame, not about z: "
+                                "the arm is not planar")
+            # the joint's local axis: world axis rotated back into the joint frame
+            axes.append(data.oMi[k + 1].rotation.T @ w)
+        inertias = model.inertias
+        for j in range(1, model.njoints):
+            if inertias[j].mass <= 0 or inertias[j].inertia[2, 2] <= 0:
+                raise URDFError(f"{self.path}: joint '{model.names[j]}' moves no mass or inertia")
+        return np.array(axes)
+
+    def _cylinders(self) -> list[LinkCylinder]:
+        out = []
+        for g in self.collision_model.geometryObjects:
+            if g.parentJoint == 0 or not hasattr(g.geometry, "halfLength"):
+                continue
+            half = g.geometry.halfLength
+            rot, trans = g.placement.rotation, g.placement.translation
+            out.append(LinkCylinder(g.name, g.parentJoint - 1, trans - half * rot[:, 2],
+                                    trans + half * rot[:, 2], float(g.geometry.radius)))
+        return out
+
+    def _tip(self, tip_frame: str | None) -> tuple[int, np.ndarray]:
+        model, last = self.model, self.model.njoints - 1
+        if tip_frame is not None:
+            if not model.existFrame(tip_frame):
+                raise URDFError(f"{self.path}: tip frame '{tip_frame}' does not exist")
+            frame = model.frames[model.getFrameId(tip_frame)]
+            return frame.parentJoint - 1, frame.placement.translation.copy()
+        parents = {f.parentFrame for f in model.frames}
+        leaves = [f for i, f in enumerate(model.frames)
+                  if f.type == pin.FrameType.BODY and f.parentJoint == last and i not in parents
+                  and model.frames[f.parentFrame].type == pin.FrameType.FIXED_JOINT]
+        if leaves:
+            best = max(leaves, key=lambda f: np.linalg.norm(f.placement.translation[:2]))
+            return last - 1, best.placement.translation.copy()
+        ends = [c.end if np.linalg.norm(c.end[:2]) >= np.linalg.norm(c.start[:2]) else c.start
+                for c in self.cylinders if c.joint == last - 1]
+        if not ends:
+            raise URDFError(f"{self.path}: cannot find the end effector: add a fixed tip link "
+                            "or a collision cylinder to the last link")
+        return last - 1, max(ends, key=lambda p: np.linalg.norm(p[:2])).copy()
+
+    # -- kinematics -----------------------------------------------------------------------------
+    def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World rotation ``(..., n, 3, 3)`` and origin ``(..., n, 3)`` of every joint frame.
+
+        Parameters
+        ----------
+        q
+            Joint angles, ``(n,)`` or ``(B, n)``.
+        """
+        q = np.asarray(q, dtype=float)
+        batch = q.shape[:-1]
+        c, s = np.cos(q), np.sin(q)
+        rot = np.empty(batch + (self.n_joints, 3, 3))
+        pos = np.empty(batch + (self.n_joints, 3))
+        r_prev = np.broadcast_to(np.eye(3), batch + (3, 3))
+        p_prev = np.zeros(batch + (3,))
+        for k in range(self.n_joints):
+            a = self._axes[k]
+            skew = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+            rq = (np.eye(3) + s[..., k, None, None] * skew
+                  + (1 - c[..., k, None, None]) * (skew @ skew))
+            p_prev = p_prev + np.einsum("...ij,j->...i", r_prev, self._pos0[k])
+            r_prev = np.einsum("...ij,jk,...kl->...il", r_prev, self._rot0[k], rq)
+            rot[..., k, :, :], pos[..., k, :] = r_prev, p_prev
+        return rot, pos
+
+    def points(self, q: np.ndarray, joint: int, local: np.ndarray) -> np.ndarray:
+        """World positions ``(..., 3)`` of a point fixed in joint ``joint``'s frame."""
+        rot, pos = self.joint_frames(q)
+        return pos[..., joint, :] + np.einsum("...ij,j->...i", rot[..., joint, :, :], local)
+
+    def end_effector(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position in the plane: ``(2,)`` for ``(n,)``, ``(B, 2)`` for ``(B, n)``."""
+        return self.points(q, self.tip_joint, self.tip_local)[..., :2]
+
+    def segments(self, q: np.ndarray) -> np.ndarray:
+        """Ends of every collision cylinder's axis in the plane, ``(..., m, 2, 2)``."""
+        rot, pos = self.joint_frames(q)
+        out = []
+        for cyl in self.cylinders:
+            r, p = rot[..., cyl.joint, :, :], pos[..., cyl.joint, :]
+            a = p + np.einsum("...ij,j->...i", r, cyl.start)
+            b = p + np.einsum("...ij,j->...i", r, cyl.end)
+            out.append(np.stack([a[..., :2], b[..., :2]], axis=-2))
+        return np.stack(out, axis=-3)
+
+    def reach(self) -> tuple[float, float]:
+        """Inner and outer radius of the reachable annulus about the first joint, ignoring limits."""
+        rot, pos = self.joint_frames(np.zeros(self.n_joints))
+        tip = pos[self.tip_joint] + rot[self.tip_joint] @ self.tip_local
+        lengths = [np.linalg.norm((pos[k + 1] if k + 1 < self.n_joints else tip)[:2] - pos[k, :2])
+                   for k in range(self.n_joints)]
+        outer = float(sum(lengths))
+        inner = max(0.0, 2 * max(lengths) - outer)
+        return inner, outer
+
+    @property
+    def base_xy(self) -> np.ndarray:
+        """Position of the first joint in the plane, ``(2,)``."""
+        return self._pos0[0, :2].copy()
+
+    # -- dynamics -------------------------------------------------------------------------------
+    def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
+                         threads: int = 1) -> np.ndarray:
+        """Joint accelerations by Pinocchio's articulated-body algorithm (ABA).
+
+        Parameters
+        ----------
+        q, dq, tau
+            Angles (rad), velocities (rad/s) and torques (Nm), each ``(n,)`` or ``(B, n)``.
+        threads
+            Threads for ``pin.abaInParallel`` on a batch.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``ddq`` of the same shape as ``q``.
+        """
+        q, dq, tau = (np.asarray(x, dtype=float) for x in (q, dq, tau))
+        if q.ndim == 1:
+            return pin.aba(self.model, self.data, q, dq, tau).copy()
+        out = np.empty_like(q)
+        self.aba_batch(np.ascontiguousarray(q), np.ascontiguousarray(dq),
+                       np.ascontiguousarray(tau), out, threads)
+        return out
+
+    def aba_batch(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, out: np.ndarray,
+                  threads: int = 1) -> None:
+        """ABA on C-contiguous ``(B, n)`` arrays, written into ``out`` without copies."""
+        if self._pool is None or self._pool.size() < threads:
+            self._pool = pin.ModelPool(self.model, max(threads, 1))
+        pin.abaInParallel(threads, self._pool, q.T, dq.T, tau.T, out.T)
+
+    def kinetic_energy(self, q: np.ndarray, dq: np.ndarray) -> float:
+        """Kinetic energy (J) of one state, by Pinocchio."""
+        return float(pin.computeKineticEnergy(self.model, self.data, np.asarray(q, float),
+                                              np.asarray(dq, float)))
+
+    def __repr__(self) -> str:
+        return f"Arm({str(self.path)!r}, joints={self.joint_names})"
+
+
+def load_arm(path: str | os.PathLike, gravity=(0.0, 0.0, 0.0),
+             tip_frame: str | None = None) -> Arm:
+    """Load a planar serial arm from a URDF file.
+
+    Raises
+    ------
+    armrl.URDFError
+        If the file is missing, malformed or not a planar serial arm; the
+        message names the file and the fault.
+    """
+    return Arm(path, gravity=gravity, tip_frame=tip_frame)
