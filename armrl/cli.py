@@ -1,0 +1,239 @@
+"""The ``armrl`` command line.
+
+Commands
+--------
+``armrl info [--scene FILE] [--urdf FILE]``
+    Describe an arm and its scene.
+``armrl demo [--scene FILE] [--control torque|position] [--steps N]``
+    Run a random policy in the environment and print what happened.
+``armrl train EXPERIMENT [options]``
+    Train one of ``ahc-pos``, ``ahc-tor``, ``q-pos``, ``q-tor`` (Table 1).
+``armrl evaluate RUN_DIR [--trials N]``
+    Run saved agents with and without exploration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from armrl.errors import ConfigError, SceneError, URDFError
+
+
+def _override(table: dict, assignment: str) -> None:
+    """Apply ``key.sub=value`` (value parsed as TOML, else taken as a string)."""
+    key, sep, raw = assignment.partition("=")
+    if not sep or not key:
+        raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    parts = key.split(".")
+    node = table
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {assignment!r}: {part} is not a table")
+    node[parts[-1]] = value
+
+
+def _train_config(args: argparse.Namespace):
+    from armrl.experiment import config_from_table
+
+    table: dict = {}
+    if args.config:
+        with open(args.config, "rb") as fh:
+            try:
+                table = tomllib.load(fh)
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError(f"{args.config}: invalid TOML: {exc}") from None
+    for name in ("cycles", "trials", "seeds", "seed", "threads"):
+        if getattr(args, name) is not None:
+            table[name] = getattr(args, name)
+    for name in ("scene", "urdf"):
+        if getattr(args, name):
+            table[name] = str(Path(getattr(args, name)).resolve())
+    for assignment in args.set or []:
+        _override(table, assignment)
+    return config_from_table(table, args.experiment)
+
+
+def _progress(trainer, cycle_start: float, started: float, steps_before: int):
+    cfg = trainer.config
+    total = cfg.trials * cfg.seeds
+    state = {"calls": 0}
+
+    def on_step(active: int) -> None:
+        state["calls"] += 1
+        if state["calls"] % 2000 or not sys.stderr.isatty():
+            return
+        rate = (steps_before + state["calls"] * cfg.seeds) / max(time.perf_counter() - started, 1e-9)
+        sys.stderr.write(f"\rcycle {trainer.cycle + 1}/{cfg.cycles}  lanes running {active:4d}  "
+                         f"{rate:10.0f} steps/s  {total} trials per cycle")
+        sys.stderr.flush()
+
+    return on_step
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from armrl.experiment import Trainer, default_out
+    from armrl.runs import write_agents, write_config, write_metrics, write_summary
+
+    config = _train_config(args)
+    out = Path(args.out) if args.out else default_out(config.experiment)
+    if (out / "config.toml").exists() and not args.force:
+        print(f"armrl train: {out} already holds a run; use --force to overwrite it",
+              file=sys.stderr)
+        return 2
+    if args.force and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    trainer = Trainer(config)
+    write_config(out, config)
+    print(f"armrl train {config.experiment}: {config.seeds} seed(s) x {config.cycles} cycle(s) "
+          f"x {config.trials} trials -> {out}")
+    started = time.perf_counter()
+    for _ in range(config.cycles):
+        cycle_start = time.perf_counter()
+        rows = trainer.run_cycle(_progress(trainer, cycle_start, started, trainer.total_steps))
+        wall = time.perf_counter() - started
+        succ = np.array([r["successes"] for r in rows])
+        steps = np.array([r["mean_steps"] for r in rows])
+        if sys.stderr.isatty():
+            sys.stderr.write("\r" + " " * 90 + "\r")
+        print(f"cycle {trainer.cycle:4d}  successes {succ.mean():8.1f}/{config.trials}  "
+              f"steps/trial {steps.mean():6.2f}  collisions {np.mean([r['collisions'] for r in rows]):7.1f}  "
+              f"limits {np.mean([r['joint_limits'] for r in rows]):7.1f}  "
+              f"V(start) {np.mean([r['v_start'] for r in rows]):+.3f}  "
+              f"{trainer.total_steps / wall:9.0f} steps/s", flush=True)
+        write_metrics(out, trainer.rows)
+        write_agents(out, trainer)
+    summary = write_summary(out, trainer, time.perf_counter() - started)
+    print(f"done in {summary['wall_seconds']:.1f} s, {summary['steps_per_second']:.0f} steps/s, "
+          f"memory {summary['memory_bytes'] / 1024:.0f} KiB per agent; wrote {out}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from armrl.experiment import evaluate
+    from armrl.runs import load_run
+
+    config, scene, agent = load_run(Path(args.run))
+    print(f"{config.experiment}: {agent.batch} agent(s), {args.trials} trials each")
+    for greedy in (False, True):
+        res = evaluate(scene, agent, config.control, args.trials, greedy=greedy, seed=args.seed)
+        label = "greedy     " if greedy else "exploring  "
+        print(f"{label} successes {res['successes'].mean():8.1f}/{args.trials}  "
+              f"steps/trial {res['mean_steps'].mean():6.2f}  "
+              f"collisions {res['collisions'].mean():7.1f}  limits {res['joint_limits'].mean():7.1f}  "
+              f"timeouts {res['timeouts'].mean():7.1f}")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from armrl.scene import load_scene
+
+    scene = load_scene(args.scene, urdf=args.urdf)
+    arm = scene.arm
+    print(f"scene {scene.config.name} ({scene.path})")
+    print(f"arm {arm.path}: {arm.n_joints} joints {arm.joint_names}")
+    for k, name in enumerate(arm.joint_names):
+        print(f"  {name}: limits [{arm.lower[k]:+.3f}, {arm.upper[k]:+.3f}] rad, "
+              f"effort {arm.effort[k]:g} Nm")
+    inner, outer = arm.reach()
+    print(f"reach {inner:.3f} m to {outer:.3f} m; goal {scene.goal.tolist()} "
+          f"(tolerance {scene.config.goal.tolerance} m)")
+    for o in scene.obstacles:
+        shape = f"radius {o.radius}" if o.kind == "circle" else f"size {list(o.size)} angle {o.angle}"
+        print(f"  obstacle {o.name}: {o.kind} at {list(o.center)} {shape}")
+    print(f"time step {scene.config.sim.dt} s x {scene.config.sim.substeps} substeps = control "
+          f"period {scene.control_period:.3f} s; {scene.config.sim.max_steps} steps per trial")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from armrl.env import ArmEnv
+
+    env = ArmEnv(args.scene, control=args.control)
+    obs, info = env.reset(seed=args.seed)
+    events: dict = {}
+    trials, steps = 0, 0
+    started = time.perf_counter()
+    while steps < args.steps:
+        obs, r, terminated, truncated, info = env.step(env.action_space.sample() * 0.2)
+        steps += 1
+        if terminated or truncated:
+            trials += 1
+            events[info["event"]] = events.get(info["event"], 0) + 1
+            obs, info = env.reset()
+    wall = time.perf_counter() - started
+    print(f"random policy ({args.control}): {steps} steps, {trials} trials, events {events}, "
+          f"{steps / wall:.0f} steps/s")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from armrl.experiment import EXPERIMENTS
+
+    parser = argparse.ArgumentParser(prog="armrl", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("info", help="describe an arm and its scene")
+    p.add_argument("--scene")
+    p.add_argument("--urdf")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("demo", help="run a random policy in the environment")
+    p.add_argument("--scene")
+    p.add_argument("--control", choices=("torque", "position"), default="torque")
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("train", help="train one of the four experiments")
+    p.add_argument("experiment", choices=EXPERIMENTS)
+    p.add_argument("--cycles", type=int)
+    p.add_argument("--trials", type=int, help="trials per cycle (default 5000)")
+    p.add_argument("--seeds", type=int, help="independent learners, trained as lanes")
+    p.add_argument("--seed", type=int, help="seed of the first lane")
+    p.add_argument("--threads", type=int)
+    p.add_argument("--scene")
+    p.add_argument("--urdf")
+    p.add_argument("--config", help="TOML file with overrides of the experiment's preset")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one key, e.g. --set agent.beta=0.0005 (repeatable)")
+    p.add_argument("--out", help="run directory (default runs/EXPERIMENT-TIMESTAMP)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="run saved agents with and without exploration")
+    p.add_argument("run")
+    p.add_argument("--trials", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=12345)
+    p.set_defaults(func=cmd_evaluate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``armrl`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, SceneError, URDFError) as exc:
+        print(f"armrl {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"armrl {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

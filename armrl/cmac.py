@@ -1,0 +1,233 @@
+"""CMAC function approximation (Albus, 1975): tile coding batched over lanes.
+
+A CMAC covers the state space ``x`` (``d = 2n`` dimensions for an ``n``-joint
+arm: ``[theta_1, dtheta_1, ..., theta_n, dtheta_n]``) with ``T`` tilings, each a
+regular grid of ``tiles[k]`` cells per dimension over ``[lower[k], upper[k]]``,
+shifted against the others by a fraction of a cell (the displacement vector
+``(1, 3, 5, ...)`` of Miller & Glanz / Sutton, which avoids aligned tilings).
+Each tiling has one extra cell per dimension so the shifted grids still cover
+the box; states outside it fall into the edge cells.  A state activates exactly
+one cell in each tiling, and the CMAC's output is the sum of the ``T`` weights
+of those cells.
+
+The weight table is dense (``T * prod(tiles + 1)`` weights), so indices are
+exact and deterministic.  Kernels are compiled with numba and loop over lanes
+inside the kernel: one call moves the whole batch.
+
+Also here: a per-lane random stream (SplitMix64) used by the agents, so that
+each lane's draws depend only on its own state and never on the other lanes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from armrl.config import field
+
+
+
+@dataclass(frozen=True)
+class CMACConfig:
+    """Resolution of the CMACs (the same for every CMAC of an agent)."""
+
+    tilings: int = field(8, ge=1, le=64, doc="number of offset tilings T")
+    angle_tiles: int = field(6, ge=1, le=64, doc="cells per joint-angle dimension per tiling")
+    velocity_tiles: int = field(5, ge=1, le=64, doc="cells per joint-velocity dimension")
+    velocity_range: float = field(8.0, gt=0.0, doc="velocities covered: +-velocity_range (rad/s)")
+
+
+class TileCoder:
+    """Maps states to active cells, for a batch.
+
+    Parameters
+    ----------
+    lower, upper
+        The box covered, ``(d,)``.
+    tiles
+        Cells per dimension per tiling, ``(d,)``.
+    tilings
+        Number of tilings ``T``.
+
+    Attributes
+    ----------
+    size
+        Number of weights of one CMAC: ``T * prod(tiles + 1)``.
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, tiles: np.ndarray,
+                 tilings: int) -> None:
+        self.lower = np.asarray(lower, dtype=np.float64)
+        self.upper = np.asarray(upper, dtype=np.float64)
+        self.tiles = np.asarray(tiles, dtype=np.int64)
+        if not (self.lower < self.upper).all():
+            raise ValueError("TileCoder: lower must be below upper in every dimension")
+        self.tilings, self.dim = int(tilings), len(self.lower)
+        self.inv_width = self.tiles / (self.upper - self.lower)
+        cells = self.tiles + 1
+        self.strides = np.concatenate([np.cumprod(cells[::-1])[::-1][1:], [1]]).astype(np.int64)
+        self.per_tiling = int(np.prod(cells))
+        self.size = self.tilings * self.per_tiling
+        disp = 2 * np.arange(self.dim) + 1
+        self.offsets = ((np.arange(self.tilings)[:, None] * disp[None, :]) % self.tilings
+                        ) / self.tilings
+
+    @classmethod
+    def for_arm(cls, lower: np.ndarray, upper: np.ndarray, config: CMACConfig) -> TileCoder:
+        """The coder of an arm's state ``[theta_1, dtheta_1, ...]`` from its joint limits."""
+        n = len(lower)
+        v = config.velocity_range
+        lo = np.stack([lower, np.full(n, -v)], axis=1).ravel()
+        hi = np.stack([upper, np.full(n, v)], axis=1).ravel()
+        tiles = np.tile([config.angle_tiles, config.velocity_tiles], n)
+        return cls(lo, hi, tiles, config.tilings)
+
+    def indices(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Active cell of every tiling for a batch of states.
+
+        Parameters
+        ----------
+        x
+            States ``(B, d)``.
+        out
+            Optional ``(B, T)`` int64 array to fill.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(B, T)`` indices into a weight vector of length :attr:`size`.
+        """
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.dim:
+            raise ValueError(f"states must have shape (B, {self.dim}), got {x.shape}")
+        if out is None:
+            out = np.empty((x.shape[0], self.tilings), dtype=np.int64)
+        tile_indices(x, self.lower, self.inv_width, self.tiles, self.offsets, self.strides,
+                     self.per_tiling, out)
+        return out
+
+
+@nb.njit(cache=True)
+def tile_indices(x, lower, inv_width, tiles, offsets, strides, per_tiling, out):  # pragma: no cover
+    """Numba kernel behind :meth:`TileCoder.indices`."""
+    for b in range(x.shape[0]):
+        for t in range(offsets.shape[0]):
+            idx = t * per_tiling
+            for k in range(x.shape[1]):
+                c = int(np.floor((x[b, k] - lower[k]) * inv_width[k] + offsets[t, k]))
+                if c < 0:
+                    c = 0
+                elif c > tiles[k]:
+                    c = tiles[k]
+                idx += c * strides[k]
+            out[b, t] = idx
+
+
+@nb.njit(cache=True)
+def cmac_values(w, idx, out):  # pragma: no cover
+    """``out[b, c] = sum_t w[b, c, idx[b, t]]`` for weights ``(B, C, size)``."""
+    for b in range(w.shape[0]):
+        for c in range(w.shape[1]):
+            s = 0.0
+            for t in range(idx.shape[1]):
+                s += w[b, c, idx[b, t]]
+            out[b, c] = s
+
+
+@nb.njit(cache=True)
+def cmac_update(w, idx, delta):  # pragma: no cover
+    """``w[b, c, idx[b, t]] += delta[b, c]`` for every tiling ``t`` (cells of one state are
+    distinct, one per tiling, so no update is lost)."""
+    for b in range(w.shape[0]):
+        for c in range(w.shape[1]):
+            d = delta[b, c]
+            if d != 0.0:
+                for t in range(idx.shape[1]):
+                    w[b, c, idx[b, t]] += d
+
+
+class CMAC:
+    """A batch of ``B`` lanes of ``C`` CMACs that share a :class:`TileCoder`.
+
+    Parameters
+    ----------
+    coder
+        The tile coder.
+    batch
+        Lanes ``B``.
+    count
+        CMACs per lane ``C``.
+    init
+        Initial output of every CMAC (spread evenly over the tilings).
+
+    Attributes
+    ----------
+    weights
+        ``(B, C, size)`` float64.
+    """
+
+    def __init__(self, coder: TileCoder, batch: int, count: int, init: float = 0.0) -> None:
+        self.coder = coder
+        self.weights = np.full((batch, count, coder.size), init / coder.tilings)
+
+    def values(self, idx: np.ndarray) -> np.ndarray:
+        """Outputs ``(B, C)`` at the cells ``idx`` ``(B, T)``."""
+        out = np.empty(self.weights.shape[:2])
+        cmac_values(self.weights, idx, out)
+        return out
+
+    def update(self, idx: np.ndarray, delta: np.ndarray) -> None:
+        """Move every active weight by ``delta`` ``(B, C)`` (the output moves by ``T * delta``)."""
+        cmac_update(self.weights, idx, np.ascontiguousarray(delta, dtype=np.float64))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of weights per lane."""
+        return self.weights[0].nbytes
+
+
+# -- per-lane random streams -----------------------------------------------------------------------
+def seed_streams(seeds: np.ndarray) -> np.ndarray:
+    """States ``(B,)`` uint64 of independent SplitMix64 streams, one per seed."""
+    state = np.asarray(seeds, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(1)
+    for _ in range(4):  # decorrelate neighbouring seeds
+        _next_u64(state)
+    return state
+
+
+def _next_u64(state: np.ndarray) -> np.ndarray:
+    out = np.empty(state.shape, dtype=np.uint64)
+    _splitmix_fill(state, out)
+    return out
+
+
+@nb.njit(cache=True)
+def _splitmix_fill(state, out):  # pragma: no cover
+    for b in range(state.shape[0]):
+        out[b] = splitmix64(state, b)
+
+
+@nb.njit(cache=True, inline="always")
+def splitmix64(state, b):  # pragma: no cover
+    """Advance lane ``b``'s SplitMix64 stream and return the next 64-bit value."""
+    state[b] = state[b] + np.uint64(0x9E3779B97F4A7C15)
+    z = state[b]
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@nb.njit(cache=True, inline="always")
+def uniform(state, b):  # pragma: no cover
+    """A float in [0, 1) from lane ``b``'s stream (53 random bits)."""
+    return (splitmix64(state, b) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@nb.njit(cache=True, inline="always")
+def normal(state, b):  # pragma: no cover
+    """A standard normal deviate from lane ``b``'s stream (Box-Muller)."""
+    u1 = 1.0 - uniform(state, b)
+    u2 = uniform(state, b)
+    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)

@@ -1,0 +1,219 @@
+"""The four experiments of Table 1 and the training loop.
+
+A run trains ``S`` independent learners (seeds) in lockstep, one lane each, on
+the batched simulator.  Training is in cycles of ``trials`` trials (5000 in the
+paper), each of at most ``sim.max_steps`` control steps from a random
+collision-free start.  Within a cycle every lane runs its own trials; a lane
+that has finished its cycle's trials waits, untouched, until the others have
+finished theirs, so cycles end together and a lane's numbers never depend on
+the lanes beside it.
+
+Per lane and cycle the loop records the figures of the paper's Figure 3
+(successes and steps) and what the pitfalls of this task make worth watching:
+collisions, joint-limit hits, time-outs, blow-ups, the mean collision reward and
+the critic's value at the trials' start states.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+
+from armrl.agents import Q_POS_ACTIONS, Q_TOR_ACTIONS, AgentConfig, make_agent
+from armrl.config import field, from_table
+from armrl.errors import ConfigError
+from armrl.scene import Scene, load_scene
+from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
+
+EXPERIMENTS = ("ahc-pos", "ahc-tor", "q-pos", "q-tor")
+METRIC_COLUMNS = ("experiment", "seed", "cycle", "trials", "successes", "collisions",
+                  "joint_limits", "timeouts", "steps", "mean_steps", "blowups",
+                  "collision_reward", "v_start")
+
+# Table 1 of the paper.  Deviations are applied in ``RESOLVED`` below, with reasons.
+TABLE1 = {
+    "ahc-pos": {"kind": "ahc", "alpha": 0.1, "beta": 0.005, "sigma_start": 0.1},
+    "ahc-tor": {"kind": "ahc", "alpha": 0.1, "beta": 0.5, "sigma_start": 10.0},
+    "q-pos": {"kind": "q", "beta": 0.5, "actions": Q_POS_ACTIONS},
+    "q-tor": {"kind": "q", "beta": 0.5, "actions": Q_TOR_ACTIONS},
+}
+CONTROL = {"ahc-pos": "position", "ahc-tor": "torque", "q-pos": "position", "q-tor": "torque"}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A whole training run: experiment, budget, scene and learner."""
+
+    experiment: str = field("ahc-pos", choices=EXPERIMENTS)
+    control: str = field("position", choices=("position", "torque"))
+    cycles: int = field(10, ge=1, doc="training cycles")
+    trials: int = field(5000, ge=1, doc="trials per cycle (the paper's 5000)")
+    seeds: int = field(1, ge=1, le=4096, doc="independent learners, one lane each")
+    seed: int = field(0, ge=0, doc="seed of lane 0; lane k uses seed + k")
+    threads: int = field(1, ge=1, le=64, doc="threads for Pinocchio's batched calls")
+    scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
+    urdf: str = field("", doc="URDF to use instead of the scene's")
+    agent: AgentConfig = field(AgentConfig())
+
+
+def preset(experiment: str, **overrides) -> TrainConfig:
+    """The configuration of one of the four experiments, with Table 1's parameters."""
+    if experiment not in EXPERIMENTS:
+        raise ConfigError(f"experiment: must be one of {list(EXPERIMENTS)}, got {experiment!r}")
+    agent = AgentConfig(**TABLE1[experiment])
+    base = TrainConfig(experiment=experiment, control=CONTROL[experiment], agent=agent)
+    return dataclasses.replace(base, **overrides)
+
+
+def config_from_table(table: dict, experiment: str | None = None) -> TrainConfig:
+    """A :class:`TrainConfig` from a TOML table, on top of the experiment's preset."""
+    name = experiment or table.get("experiment", "ahc-pos")
+    base = dataclasses.asdict(preset(name))
+    merged = _merge(base, table)
+    merged["experiment"] = name
+    return from_table(TrainConfig, merged)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+@nb.njit(cache=True)
+def tally(event, reward, active, done, trials, counts):  # pragma: no cover
+    """Add one control step of every active lane to its cycle counters.
+
+    ``counts[:, k]``: 0 steps, 1 successes, 2 collisions, 3 joint limits, 4 time-outs,
+    5 blow-ups, 6 sum of collision rewards.
+    """
+    for b in range(event.shape[0]):
+        if not active[b]:
+            continue
+        counts[b, 0] += 1
+        if done[b]:
+            trials[b] += 1
+            e = event[b]
+            if e == GOAL:
+                counts[b, 1] += 1
+            elif e == COLLISION or e == JOINT_LIMIT:
+                counts[b, 2 if e == COLLISION else 3] += 1
+                counts[b, 6] += reward[b]
+            elif e == TIMEOUT:
+                counts[b, 4] += 1
+            elif e == BLOWUP:
+                counts[b, 5] += 1
+
+
+class Trainer:
+    """The state of a training run: scene, simulator, learners and metrics.
+
+    Parameters
+    ----------
+    config
+        The run's configuration.
+    scene
+        A loaded scene (default: load ``config.scene``).
+    """
+
+    def __init__(self, config: TrainConfig, scene: Scene | None = None) -> None:
+        self.config = config
+        self.scene = scene or load_scene(config.scene or None, urdf=config.urdf or None)
+        self.seeds = config.seed + np.arange(config.seeds)
+        self.sim = BatchSim(self.scene, config.seeds, config.control, config.threads)
+        arm = self.scene.arm
+        self.sampler = StartSampler(self.sim, [np.random.default_rng([int(s), 0])
+                                               for s in self.seeds])
+        self.agent = make_agent(config.agent, arm.lower, arm.upper, self.seeds)
+        self.cycle = 0
+        self.rows: list[dict] = []
+        self.total_steps = 0
+
+    def run_cycle(self, on_step: Callable[[int], None] | None = None) -> list[dict]:
+        """Train every lane for one cycle of ``config.trials`` trials; return its metric rows."""
+        cfg, sim, agent = self.config, self.sim, self.agent
+        lanes = np.arange(cfg.seeds)
+        counts = np.zeros((cfg.seeds, 7))
+        trials = np.zeros(cfg.seeds, dtype=np.int64)
+        v_start = np.zeros(cfg.seeds)
+        active = np.ones(cfg.seeds, dtype=bool)
+        self.sampler.reset(lanes)
+        v_start += agent.value(sim.observation())
+        while active.any():
+            action = agent.act(sim.observation(), active=active)
+            result = sim.step(action)
+            done = result.terminated | result.truncated
+            agent.learn(sim.observation(), result.reward, result.terminated, done, active)
+            tally(result.event, result.reward, active, done, trials, counts)
+            active &= trials < cfg.trials
+            restart = np.flatnonzero(done & active)
+            if restart.size:
+                self.sampler.reset(restart)
+                v_start[restart] += agent.value(sim.observation())[restart]
+            if on_step is not None:
+                on_step(int(active.sum()))
+        self.cycle += 1
+        self.total_steps += int(counts[:, 0].sum())
+        rows = []
+        for lane, seed in enumerate(self.seeds):
+            c = counts[lane]
+            crashes = c[2] + c[3]
+            rows.append({
+                "experiment": cfg.experiment, "seed": int(seed), "cycle": self.cycle,
+                "trials": int(trials[lane]), "successes": int(c[1]), "collisions": int(c[2]),
+                "joint_limits": int(c[3]), "timeouts": int(c[4]), "steps": int(c[0]),
+                "mean_steps": c[0] / trials[lane], "blowups": int(c[5]),
+                "collision_reward": c[6] / crashes if crashes else 0.0,
+                "v_start": v_start[lane] / trials[lane],
+            })
+        self.rows.extend(rows)
+        return rows
+
+
+def evaluate(scene: Scene, agent, control: str, trials: int, greedy: bool,
+             seed: int = 12345) -> dict[str, np.ndarray]:
+    """Run a trained batch of learners for ``trials`` trials per lane without learning.
+
+    Returns per-lane arrays ``successes``, ``collisions``, ``joint_limits``,
+    ``timeouts``, ``blowups``, ``steps`` and ``mean_steps``.
+    """
+    batch = agent.batch
+    sim = BatchSim(scene, batch, control)
+    sampler = StartSampler(sim, [np.random.default_rng([seed, lane]) for lane in range(batch)])
+    counts = np.zeros((batch, 7))
+    done_trials = np.zeros(batch, dtype=np.int64)
+    active = np.ones(batch, dtype=bool)
+    saved = agent.rng.copy()
+    sampler.reset(np.arange(batch))
+    while active.any():
+        result = sim.step(agent.act(sim.observation(), greedy=greedy, active=active))
+        done = result.terminated | result.truncated
+        tally(result.event, result.reward, active, done, done_trials, counts)
+        active &= done_trials < trials
+        restart = np.flatnonzero(done & active)
+        if restart.size:
+            sampler.reset(restart)
+    agent.rng[...] = saved
+    return {"successes": counts[:, 1], "collisions": counts[:, 2], "joint_limits": counts[:, 3],
+            "timeouts": counts[:, 4], "blowups": counts[:, 5], "steps": counts[:, 0],
+            "mean_steps": counts[:, 0] / np.maximum(done_trials, 1)}
+
+
+def elapsed(since: float) -> float:
+    """Seconds since ``since`` (``time.perf_counter``)."""
+    return time.perf_counter() - since
+
+
+def default_out(experiment: str) -> Path:
+    """``runs/<experiment>-<timestamp>``."""
+    return Path("runs") / f"{experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
