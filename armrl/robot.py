@@ -195,6 +195,7 @@ def _check_structure(root: ET.Element, path: Path) -> None:
     children: dict[str, list[tuple[str, str]]] = {name: [] for name in links}
     parent_of: dict[str, str] = {}
     joint_names = set()
+    moved: list[tuple[str, str]] = []  # (joint, child link) of every revolute joint
     for joint in root.findall("joint"):
         name, kind = joint.get("name"), joint.get("type")
         if not name:
@@ -230,39 +231,63 @@ def _check_structure(root: ET.Element, path: Path) -> None:
             hi = _number(limit, "upper", f"joint '{name}' limit", path)
             if not lo < hi:
                 raise URDFError(f"{path}: joint '{name}': limit lower {lo} is not below upper {hi}")
-            for attr in ("effort", "velocity"):
-                if attr in limit.attrib and _number(limit, attr, f"joint '{name}' limit", path) <= 0:
+            for attr in ("effort", "velocity"):  # urdfdom requires both
+                if _number(limit, attr, f"joint '{name}' limit", path) <= 0:
                     raise URDFError(f"{path}: joint '{name}': limit {attr} must be > 0")
-            if masses[c] + _fixed_subtree_mass(c, children, masses) <= 0:
-                raise URDFError(f"{path}: joint '{name}' moves link '{c}', which has no mass "
-                                "(add an <inertial> with mass > 0)")
+            moved.append((name, c))
     roots = [name for name in links if name not in parent_of]
     if len(roots) != 1:
         raise URDFError(f"{path}: expected one root link, found {len(roots)}: {roots[:5]}")
-    _check_chain(roots[0], children, path)
+    order = _tree_order(roots[0], children)
+    if len(order) != len(links):
+        loose = sorted(set(links) - set(order))
+        raise URDFError(f"{path}: links {loose[:5]} are not connected to the root link "
+                        f"'{roots[0]}': their joints form a loop")
+    # only now is every fixed joint known, whatever the order of the file
+    for name, c in moved:
+        if _welded_mass(c, children, masses) <= 0:
+            raise URDFError(f"{path}: joint '{name}' moves link '{c}', which has no mass "
+                            "(add an <inertial> with mass > 0)")
+    _check_chain(order, children, path)
 
 
-def _fixed_subtree_mass(link: str, children: dict[str, list[tuple[str, str]]],
-                        masses: dict[str, float]) -> float:
-    return sum(masses[c] + _fixed_subtree_mass(c, children, masses)
-               for c, kind in children[link] if kind == "fixed")
+def _tree_order(root: str, children: dict[str, list[tuple[str, str]]]) -> list[str]:
+    """The links of the tree below ``root``, every link before its children.
 
-
-def _moves(link: str, children: dict[str, list[tuple[str, str]]]) -> bool:
-    """Whether a revolute joint hangs anywhere below ``link``."""
-    return any(kind == "revolute" or _moves(c, children) for c, kind in children[link])
-
-
-def _check_chain(root: str, children: dict[str, list[tuple[str, str]]], path: Path) -> None:
-    count, stack = 0, [root]
+    Without recursion, so that long chains of fixed links cannot exhaust the stack;
+    every link has at most one parent, so this visits each link once.
+    """
+    order, stack = [], [root]
     while stack:
         link = stack.pop()
-        moving = [c for c, kind in children[link] if kind == "revolute" or _moves(c, children)]
+        order.append(link)
+        stack.extend(c for c, _ in children[link])
+    return order
+
+
+def _welded_mass(link: str, children: dict[str, list[tuple[str, str]]],
+                 masses: dict[str, float]) -> float:
+    """Mass of ``link`` and of every link welded to it by fixed joints."""
+    total, stack = 0.0, [link]
+    while stack:
+        here = stack.pop()
+        total += masses[here]
+        stack.extend(c for c, kind in children[here] if kind == "fixed")
+    return total
+
+
+def _check_chain(order: list[str], children: dict[str, list[tuple[str, str]]],
+                 path: Path) -> None:
+    moves: dict[str, bool] = {}  # whether a revolute joint hangs anywhere below the link
+    for link in reversed(order):  # children first
+        moves[link] = any(kind == "revolute" or moves[c] for c, kind in children[link])
+    count = 0
+    for link in order:
+        moving = [c for c, kind in children[link] if kind == "revolute" or moves[c]]
         if len(moving) > 1:
             raise URDFError(f"{path}: link '{link}' branches into {len(moving)} moving chains; "
                             "armrl supports a single serial chain")
         count += sum(kind == "revolute" for _, kind in children[link])
-        stack.extend(c for c, _ in children[link])
     if count == 0:
         raise URDFError(f"{path}: no revolute joint: nothing moves")
 
@@ -331,7 +356,8 @@ class Arm:
                 raise URDFError(f"{self.path}: joints do not form one chain")
         data = model.createData()
         q0 = pin.neutral(model)
-        jac = pin.computeJointJacobians(model, data, q0)
+        # eigenpy hands a 6 x 1 Jacobian (a one-joint arm) back as a vector
+        jac = np.asarray(pin.computeJointJacobians(model, data, q0)).reshape(6, model.nv)
         axes = []
         for k in range(model.nv):
             w = jac[3:, k]
@@ -343,8 +369,13 @@ class Arm:
             axes.append(data.oMi[k + 1].rotation.T @ w)
         inertias = model.inertias
         for j in range(1, model.njoints):
-            if inertias[j].mass <= 0 or inertias[j].inertia[2, 2] <= 0:
-                raise URDFError(f"{self.path}: joint '{model.names[j]}' moves no mass or inertia")
+            # rotational inertia of the moved body about the joint's own axis: a point mass
+            # off the axis counts, the COM inertia about the joint frame's z does not suffice
+            a = axes[j - 1]
+            about_axis = float(a @ inertias[j].matrix()[3:, 3:] @ a)
+            if inertias[j].mass <= 0 or about_axis <= 1e-12 * inertias[j].mass:
+                raise URDFError(f"{self.path}: joint '{model.names[j]}' moves no mass or no "
+                                "inertia about its axis")
         return np.array(axes)
 
     def _cylinders(self) -> list[LinkCylinder]:
@@ -426,7 +457,7 @@ class Arm:
         return np.stack(out, axis=-3)
 
     def reach(self) -> tuple[float, float]:
-        """Inner and outer radius of the reachable annulus about the first joint, ignoring limits."""
+        """Inner and outer radius of the reachable annulus about the first joint (no limits)."""
         rot, pos = self.joint_frames(np.zeros(self.n_joints))
         tip = pos[self.tip_joint] + rot[self.tip_joint] @ self.tip_local
         lengths = [np.linalg.norm((pos[k + 1] if k + 1 < self.n_joints else tip)[:2] - pos[k, :2])
