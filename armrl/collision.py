@@ -11,10 +11,26 @@ A whole batch of configurations is checked by ``pin.computeCollisionsInParallel`
 (one boolean per configuration).  Only the lanes found in collision are then
 examined one by one to learn which link hit which obstacle: that is event
 handling, not the per-step path.
+
+Two settings of coal's requests are changed from Pinocchio's defaults:
+
+* Every collision request asks for contacts (``enable_contact``), so coal computes
+  the penetration (EPA) of overlapping pairs instead of trusting GJK's boolean
+  answer alone: with contacts off, coal 3.0 reports *no* collision for a link
+  cylinder whose axis passes within ~1e-5 m of a circle's centre, however deep
+  the overlap (``tests/test_collision.py::test_axis_through_obstacle_centre``).
+  EPA runs only for pairs in contact, which end the trial.
+* GJK is not warm-started from the previous query (``enable_cached_gjk_guess``).
+  A warm start makes an answer depend on whatever configuration that geometry
+  data checked before, in a batch another lane's: near contact
+  ``any_collision`` and ``first_contact`` then disagreed, and a lane's result
+  depended on its neighbours.  Each check is now a function of ``q`` alone, at
+  no measurable cost.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import coal
@@ -74,6 +90,17 @@ class Obstacle:
         return pin.GeometryObject(f"obstacle:{self.name}", 0, 0, placement, shape)
 
 
+def _configure(gd: pin.GeometryData) -> None:
+    """Set the requests of every pair: contacts on, no warm start (see the module docstring)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # enable_cached_gjk_guess
+        for request in (*gd.collisionRequests, *gd.distanceRequests):
+            request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+            request.enable_cached_gjk_guess = False
+        for request in gd.collisionRequests:
+            request.enable_contact = True
+
+
 class CollisionChecker:
     """Batched collision checks of an arm against fixed obstacles.
 
@@ -94,12 +121,13 @@ class CollisionChecker:
         self.link_joint = np.array([gm.geometryObjects[i].parentJoint - 1 for i in link_ids])
         obstacle_ids = [gm.addGeometryObject(o.geometry(arm.plane_z)) for o in obstacles]
         self.pairs = []  # (link joint index, obstacle index) per collision pair
-        for li, gid in zip(self.link_joint, link_ids):
+        for li, gid in zip(self.link_joint, link_ids, strict=True):
             for oi, oid in enumerate(obstacle_ids):
                 gm.addCollisionPair(pin.CollisionPair(gid, oid))
                 self.pairs.append((int(li), oi))
         self.geometry_model = gm
         self.geometry_data = gm.createData()
+        _configure(self.geometry_data)
         self._pool: pin.GeometryPool | None = None
 
     def any_collision(self, q: np.ndarray) -> np.ndarray:
@@ -108,6 +136,7 @@ class CollisionChecker:
             return np.zeros(q.shape[0], dtype=bool)
         if self._pool is None:
             self._pool = pin.GeometryPool(self.arm.model, self.geometry_model, max(self.threads, 1))
+            self._pool.update(self.geometry_data)  # the requests of _configure
         return np.asarray(pin.computeCollisionsInParallel(self.threads, self._pool, q.T, True),
                           dtype=bool)
 
