@@ -46,6 +46,7 @@ from armrl.scene import Scene
 NONE, GOAL, COLLISION, JOINT_LIMIT, TIMEOUT, BLOWUP = range(6)
 EVENT_NAMES = (None, "goal", "collision", "joint_limit", "timeout", "blowup")
 MODES = ("torque", "position")
+BACKENDS = ("numba", "pinocchio")
 
 
 @dataclass
@@ -118,6 +119,9 @@ class BatchSim:
         ``"torque"`` or ``"position"``.
     threads
         Threads for Pinocchio's parallel ABA and collision checks.
+    backend
+        ``"numba"``: :meth:`step` runs the compiled planar kernel of :mod:`armrl.fastsim`;
+        ``"pinocchio"``: Pinocchio's ABA and coal's collision checks (the reference).
 
     Attributes
     ----------
@@ -128,7 +132,9 @@ class BatchSim:
     """
 
     def __init__(self, scene: Scene, batch: int = 1, mode: str = "torque",
-                 threads: int = 1) -> None:
+                 threads: int = 1, backend: str = "numba") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if batch < 1:
@@ -144,6 +150,11 @@ class BatchSim:
         cfg = scene.config
         self._limit = scene.arm.effort if mode == "torque" else np.full(
             self.n, cfg.sim.max_position_change)
+        self._fast = None
+        if backend == "numba":
+            from armrl.fastsim import PlanarStepper  # here: armrl.fastsim imports armrl.sim
+
+            self._fast = PlanarStepper(scene, mode)
 
     # -- state ----------------------------------------------------------------------------------
     def set_state(self, lanes: np.ndarray, q: np.ndarray, dq: np.ndarray | None = None) -> None:
@@ -186,6 +197,8 @@ class BatchSim:
             ``(B, n)`` torques (Nm) or position changes (rad), by :attr:`mode`.
         """
         action = self.check_action(action)
+        if self._fast is not None:
+            return StepResult(*self._fast.step(self.q, self.dq, self.steps, action))
         cfg = self.scene.config
         dt, arm = cfg.sim.dt, self.arm
         alive = np.ones(self.batch, dtype=bool)
