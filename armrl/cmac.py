@@ -190,10 +190,15 @@ class CMAC:
 
 # -- per-lane random streams -----------------------------------------------------------------------
 def seed_streams(seeds: np.ndarray) -> np.ndarray:
-    """States ``(B,)`` uint64 of independent SplitMix64 streams, one per seed."""
-    state = np.asarray(seeds, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(1)
-    for _ in range(4):  # decorrelate neighbouring seeds
-        _next_u64(state)
+    """States ``(B,)`` uint64 of independent SplitMix64 streams, one per seed.
+
+    The seed is hashed into the starting state by the SplitMix64 output function (twice; a
+    bijection, so distinct seeds give distinct streams).  A state linear in the seed would not
+    do: the stream of seed ``s + 1`` would be that of seed ``s`` shifted by one draw.
+    """
+    state = np.array(seeds, dtype=np.uint64).reshape(-1)
+    for _ in range(2):
+        state = _next_u64(state)
     return state
 
 
