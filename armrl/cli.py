@@ -10,6 +10,8 @@ Commands
     Train one of ``ahc-pos``, ``ahc-tor``, ``q-pos``, ``q-tor`` (Table 1).
 ``armrl evaluate RUN_DIR [--trials N]``
     Run saved agents with and without exploration.
+``armrl crosscheck [--urdf FILE | --scene FILE] [--trajectories K] [--seconds T] [--json]``
+    Cross-check the dynamics and collision checks against PyBullet (and MuJoCo).
 """
 
 from __future__ import annotations
@@ -180,6 +182,49 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_crosscheck(args: argparse.Namespace) -> int:
+    import json
+
+    from armrl.crosscheck import Perturbation, Tolerances, format_report, run_crosscheck
+
+    tolerances = Tolerances(
+        acceleration=args.accel_tol,
+        trajectory=args.trajectory_tol,
+        horizon=args.horizon,
+        collisions=args.collision_tol,
+        distance=args.distance_tol,
+    )
+    perturb = Perturbation(mass_scale=args.perturb_mass, obstacle_shift=args.perturb_obstacles)
+    try:
+        report = run_crosscheck(
+            scene=args.scene,
+            urdf=args.urdf,
+            trajectories=args.trajectories,
+            seconds=args.seconds,
+            seed=args.seed,
+            configurations=args.configurations,
+            band=args.band,
+            tolerances=tolerances,
+            perturb=perturb,
+            use_mujoco=not args.no_mujoco,
+        )
+    except ImportError as exc:
+        print(f"armrl crosscheck: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 1 if report["failures"] else 0
+
+
+def _positive(kind):
+    def parse(text: str):
+        value = kind(text)
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return value
+
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     from armrl.experiment import EXPERIMENTS
 
@@ -219,6 +264,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=1000)
     p.add_argument("--seed", type=int, default=12345)
     p.set_defaults(func=cmd_evaluate)
+
+    from armrl.crosscheck import Tolerances
+
+    tol = Tolerances()
+    p = sub.add_parser("crosscheck", help="cross-check the simulator against PyBullet and MuJoCo",
+                       description="Run the same random states, torques and PD commands through "
+                       "armrl and PyBullet (and MuJoCo if installed), and the same random "
+                       "configurations through armrl's and PyBullet's collision checks; exit 1 "
+                       "when a figure exceeds its tolerance.")
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--urdf", help="an arm alone (random obstacles for the collision part)")
+    source.add_argument("--scene", help="a scene file (default: the packaged paper scene)")
+    p.add_argument("--trajectories", type=_positive(int), default=8, metavar="K",
+                   help="random start states, run as K lanes (default 8)")
+    p.add_argument("--seconds", type=_positive(float), default=1.0, metavar="T",
+                   help="duration of each trajectory (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--configurations", type=_positive(int), default=300, metavar="N",
+                   help="random configurations of the collision part (default 300)")
+    p.add_argument("--band", type=float, default=1e-3, metavar="M",
+                   help="skip configurations this close (m) to contact (default 1e-3)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--no-mujoco", action="store_true", help="skip MuJoCo even if installed")
+    p.add_argument("--accel-tol", type=float, default=tol.acceleration,
+                   help=f"relative acceleration error (default {tol.acceleration:g})")
+    p.add_argument("--trajectory-tol", type=float, default=tol.trajectory,
+                   help=f"|q| and |dq| divergence (default {tol.trajectory:g})")
+    p.add_argument("--horizon", type=_positive(float), default=tol.horizon,
+                   help=f"seconds the trajectory tolerance covers (default {tol.horizon:g})")
+    p.add_argument("--collision-tol", type=int, default=tol.collisions,
+                   help=f"contact disagreements (default {tol.collisions})")
+    p.add_argument("--distance-tol", type=float, default=tol.distance,
+                   help=f"distance error of separated pairs in m (default {tol.distance:g})")
+    p.add_argument("--perturb-mass", type=_positive(float), default=1.0, metavar="SCALE",
+                   help="test of the check itself: scale PyBullet's link masses")
+    p.add_argument("--perturb-obstacles", type=float, default=0.0, metavar="SHIFT",
+                   help="test of the check itself: shift PyBullet's obstacles along x (m)")
+    p.set_defaults(func=cmd_crosscheck)
     return parser
 
 
