@@ -65,7 +65,7 @@ def _train_config(args: argparse.Namespace):
             table[name] = str(Path(getattr(args, name)).resolve())
     for assignment in args.set or []:
         _override(table, assignment)
-    return config_from_table(table, args.experiment)
+    return config_from_table(table, args.experiment, table1=args.table1)
 
 
 def _progress(trainer, cycle_start: float, started: float, steps_before: int):
@@ -253,6 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene")
     p.add_argument("--urdf")
     p.add_argument("--config", help="TOML file with overrides of the experiment's preset")
+    p.add_argument("--table1", action="store_true",
+                   help="Table 1's parameters exactly, without armrl's measured deviations")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one key, e.g. --set agent.beta=0.0005 (repeatable)")
     p.add_argument("--out", help="run directory (default runs/EXPERIMENT-TIMESTAMP)")
@@ -316,6 +318,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"armrl {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into a reader that stopped early (| head)
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

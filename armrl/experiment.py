@@ -36,12 +36,22 @@ METRIC_COLUMNS = ("experiment", "seed", "cycle", "trials", "successes", "collisi
                   "joint_limits", "timeouts", "steps", "mean_steps", "blowups",
                   "collision_reward", "v_start")
 
-# Table 1 of the paper.  Deviations are applied in ``RESOLVED`` below, with reasons.
+# Table 1 of the paper.  Deviations are applied from ``DEVIATIONS`` below; the measured
+# reasons are in docs/learning.md.
 TABLE1 = {
     "ahc-pos": {"kind": "ahc", "alpha": 0.1, "beta": 0.005, "sigma_start": 0.1},
     "ahc-tor": {"kind": "ahc", "alpha": 0.1, "beta": 0.5, "sigma_start": 10.0},
     "q-pos": {"kind": "q", "beta": 0.5, "actions": Q_POS_ACTIONS},
     "q-tor": {"kind": "q", "beta": 0.5, "actions": Q_TOR_ACTIONS},
+}
+DEVIATIONS = {
+    # Table 1's beta = 0.005 collapses AHC-POS (successes fall from 10 % to 1 % in six
+    # cycles, trials end in time-outs); ten times smaller learns to 98 % in six cycles.
+    "ahc-pos": {"beta": 0.0005},
+    # Table 1's sigma_start = 10 Nm throws this 0.5 kg-per-link arm into its joint limits in
+    # 3.6 steps on average; after 8 cycles it still succeeds in under 1 % of trials.  With
+    # 2 Nm it succeeds in 94 % after 6 cycles.
+    "ahc-tor": {"sigma_start": 2.0},
 }
 CONTROL = {"ahc-pos": "position", "ahc-tor": "torque", "q-pos": "position", "q-tor": "torque"}
 
@@ -62,19 +72,33 @@ class TrainConfig:
     agent: AgentConfig = field(AgentConfig())
 
 
-def preset(experiment: str, **overrides) -> TrainConfig:
-    """The configuration of one of the four experiments, with Table 1's parameters."""
+def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
+    """The configuration of one of the four experiments.
+
+    Parameters
+    ----------
+    experiment
+        ``ahc-pos``, ``ahc-tor``, ``q-pos`` or ``q-tor``.
+    table1
+        Use Table 1's values exactly, without armrl's measured :data:`DEVIATIONS`.
+    overrides
+        Further :class:`TrainConfig` fields.
+    """
     if experiment not in EXPERIMENTS:
         raise ConfigError(f"experiment: must be one of {list(EXPERIMENTS)}, got {experiment!r}")
-    agent = AgentConfig(**TABLE1[experiment])
+    values = dict(TABLE1[experiment])
+    if not table1:
+        values.update(DEVIATIONS.get(experiment, {}))
+    agent = AgentConfig(**values)
     base = TrainConfig(experiment=experiment, control=CONTROL[experiment], agent=agent)
     return dataclasses.replace(base, **overrides)
 
 
-def config_from_table(table: dict, experiment: str | None = None) -> TrainConfig:
+def config_from_table(table: dict, experiment: str | None = None,
+                      table1: bool = False) -> TrainConfig:
     """A :class:`TrainConfig` from a TOML table, on top of the experiment's preset."""
     name = experiment or table.get("experiment", "ahc-pos")
-    base = dataclasses.asdict(preset(name))
+    base = dataclasses.asdict(preset(name, table1=table1))
     merged = _merge(base, table)
     merged["experiment"] = name
     return from_table(TrainConfig, merged)

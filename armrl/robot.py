@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -345,6 +346,9 @@ class Arm:
         self.tip_joint, self.tip_local = self._tip(tip_frame)
         self.plane_z = float(self.joint_frames(np.zeros(self.n_joints))[1][0, 2])
         self._pool: pin.ModelPool | None = None
+        if np.any(model.damping != 0) or np.any(model.friction != 0):
+            warnings.warn(f"{self.path}: joint <dynamics> damping and friction are ignored "
+                          "(armrl simulates the rigid-body dynamics only)", stacklevel=3)
 
     # -- model checks ---------------------------------------------------------------------------
     def _check_planar(self) -> np.ndarray:

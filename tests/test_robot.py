@@ -608,3 +608,12 @@ def test_long_chain_of_fixed_links(tmp_path: Path) -> None:
         pin_tip(arm, np.array([0.3, 0.4]), "f1999"),
         atol=1e-12,
     )
+
+
+def test_urdf_damping_is_reported_as_ignored(tmp_path):
+    """Pinocchio reads <dynamics damping> but armrl does not simulate it: the user is told."""
+    text = (URDF_DIR / "two_link.urdf").read_text()
+    path = tmp_path / "damped.urdf"
+    path.write_text(text.replace("</joint>", '<dynamics damping="0.1"/></joint>', 1))
+    with pytest.warns(UserWarning, match="damping and friction are ignored"):
+        load_arm(path)

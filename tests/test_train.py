@@ -71,7 +71,7 @@ def test_presets_match_table1():
     }
     assert set(EXPERIMENTS) == set(rows)
     for name, (kind, control, beta, sigma_start) in rows.items():
-        cfg = preset(name)
+        cfg = preset(name, table1=True)
         a = cfg.agent
         assert (cfg.experiment, cfg.control, a.kind) == (name, control, kind)
         assert (a.gamma, a.lam, a.beta, a.queue) == (0.95, 0.5, beta, 5)
@@ -80,6 +80,11 @@ def test_presets_match_table1():
             assert (a.alpha, a.sigma_start) == (0.1, sigma_start)
             assert a.sigma_bounds == pytest.approx((sigma_start / 100, sigma_start))
             assert a.actions == ()
+    # armrl's resolved presets differ from Table 1 only where docs/learning.md measured why
+    assert preset("ahc-pos").agent.beta == 0.0005
+    assert preset("ahc-tor").agent.sigma_start == 2.0
+    for name in ("q-pos", "q-tor"):
+        assert preset(name) == preset(name, table1=True)
     assert preset("q-pos").agent.actions == (
         -0.4,
         -0.2,
