@@ -15,8 +15,16 @@ from armrl.robot import Arm, load_arm
 from armrl.scene import Scene, load_scene
 
 __version__ = "0.1.0"
-__all__ = ["Arm", "ArmEnv", "ConfigError", "Scene", "SceneError", "URDFError", "load_arm",
-           "load_scene"]
+__all__ = [
+    "Arm",
+    "ArmEnv",
+    "ConfigError",
+    "Scene",
+    "SceneError",
+    "URDFError",
+    "load_arm",
+    "load_scene",
+]
 
 if "armrl/TwoLinkReach-v0" not in gym.registry:
     gym.register(id="armrl/TwoLinkReach-v0", entry_point="armrl.env:ArmEnv")

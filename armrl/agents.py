@@ -74,7 +74,7 @@ class _Queue:
 
     @property
     def nbytes(self) -> int:
-        return (self.idx[0].nbytes + self.extra[0].nbytes + self.length[0:1].nbytes)
+        return self.idx[0].nbytes + self.extra[0].nbytes + self.length[0:1].nbytes
 
 
 class _Agent:
@@ -82,8 +82,9 @@ class _Agent:
 
     kind = ""
 
-    def __init__(self, config: AgentConfig, lower: np.ndarray, upper: np.ndarray,
-                 seeds: np.ndarray) -> None:
+    def __init__(
+        self, config: AgentConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+    ) -> None:
         self.config = config
         self.n = len(lower)
         self.batch = len(seeds)
@@ -135,12 +136,13 @@ class AHCAgent(_Agent):
 
     kind = "ahc"
 
-    def __init__(self, config: AgentConfig, lower: np.ndarray, upper: np.ndarray,
-                 seeds: np.ndarray) -> None:
+    def __init__(
+        self, config: AgentConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+    ) -> None:
         super().__init__(config, lower, upper, seeds)
         n, size = self.n, self.coder.size
-        self.weights = np.zeros((self.batch, 1 + 2 * n, size))
-        self.weights[:, 1 + n:] = config.sigma_start / self.coder.tilings
+        self.weights = np.zeros((self.batch, 1 + 2 * n, size), dtype=config.cmac.dtype)
+        self.weights[:, 1 + n :] = config.sigma_start / self.coder.tilings
         # extras per queued step: e_mu (n), e_sigma (n), sigma side (n: -1 floor, +1 cap)
         self.queue = _Queue(self.batch, config.queue, self.coder.tilings, 3 * n, np.float64)
         self._v = np.zeros(self.batch)
@@ -149,20 +151,39 @@ class AHCAgent(_Agent):
         self._sigma = np.zeros((self.batch, n))
         self._side = np.zeros((self.batch, n))
 
-    def act(self, obs: np.ndarray, greedy: bool = False,
-            active: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: np.ndarray, greedy: bool = False, active: np.ndarray | None = None
+    ) -> np.ndarray:
         """Draw actions ``(B, n)`` from ``N(mu(x), sigma(x))`` (or ``mu`` when ``greedy``).
 
         Lanes where ``active`` is false draw nothing and keep their random stream.
         """
         self.coder.indices(obs, self._idx)
         lo, hi = self.config.sigma_bounds
-        ahc_act(self.weights, self._idx, lo, hi, greedy, self._active(active), self.rng, self._v, self._a, self._mu,
-                self._sigma, self._side)
+        ahc_act(
+            self.weights,
+            self._idx,
+            lo,
+            hi,
+            greedy,
+            self._active(active),
+            self.rng,
+            self._v,
+            self._a,
+            self._mu,
+            self._sigma,
+            self._side,
+        )
         return self._a.copy()
 
-    def learn(self, obs_next: np.ndarray, reward: np.ndarray, terminal: np.ndarray,
-              done: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+    def learn(
+        self,
+        obs_next: np.ndarray,
+        reward: np.ndarray,
+        terminal: np.ndarray,
+        done: np.ndarray,
+        active: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Update critic and actor from the transition that followed :meth:`act`.
 
         Eq. 1 gives the TD error ``eps = r + gamma * V(x_{t+1}) - V(x_t)`` (``V = 0``
@@ -178,10 +199,28 @@ class AHCAgent(_Agent):
         self.coder.indices(obs_next, self._idx_next)
         alpha, beta = self.step_sizes
         eps = np.empty(self.batch)
-        ahc_learn(self.weights, self._idx, self._idx_next, self._v, self._a, self._mu,
-                  self._sigma, self._side, np.asarray(reward, float), np.asarray(terminal, bool),
-                  np.asarray(done, bool), self._active(active), self.queue.idx, self.queue.extra, self.queue.length,
-                  alpha, beta, self.config.gamma, self.config.lam, eps)
+        ahc_learn(
+            self.weights,
+            self._idx,
+            self._idx_next,
+            self._v,
+            self._a,
+            self._mu,
+            self._sigma,
+            self._side,
+            np.asarray(reward, float),
+            np.asarray(terminal, bool),
+            np.asarray(done, bool),
+            self._active(active),
+            self.queue.idx,
+            self.queue.extra,
+            self.queue.length,
+            alpha,
+            beta,
+            self.config.gamma,
+            self.config.lam,
+            eps,
+        )
         return eps
 
     def value(self, obs: np.ndarray) -> np.ndarray:
@@ -217,8 +256,28 @@ def ahc_act(w, idx, lo, hi, greedy, active, rng, v, a, mu, sigma, side):  # prag
 
 
 @nb.njit(cache=True)
-def ahc_learn(w, idx, idx_next, v, a, mu, sigma, side, reward, terminal, done, active,  # pragma: no cover
-              q_idx, q_extra, q_len, alpha, beta, gamma, lam, eps_out):
+def ahc_learn(
+    w,
+    idx,
+    idx_next,
+    v,
+    a,
+    mu,
+    sigma,
+    side,
+    reward,
+    terminal,
+    done,
+    active,  # pragma: no cover
+    q_idx,
+    q_extra,
+    q_len,
+    alpha,
+    beta,
+    gamma,
+    lam,
+    eps_out,
+):
     """Eq. 1-4 for every lane, with the trace queue (see :meth:`AHCAgent.learn`)."""
     n = a.shape[1]
     big_k, tilings = q_idx.shape[1], q_idx.shape[2]
@@ -276,14 +335,15 @@ class QAgent(_Agent):
 
     kind = "q"
 
-    def __init__(self, config: AgentConfig, lower: np.ndarray, upper: np.ndarray,
-                 seeds: np.ndarray) -> None:
+    def __init__(
+        self, config: AgentConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+    ) -> None:
         super().__init__(config, lower, upper, seeds)
         if not config.actions:
             raise ValueError("a Q agent needs a discrete action set (agent.actions)")
         self.actions = np.asarray(config.actions, dtype=float)
         n, size, count = self.n, self.coder.size, len(self.actions)
-        self.weights = np.empty((self.batch, n, size, count))
+        self.weights = np.empty((self.batch, n, size, count), dtype=config.cmac.dtype)
         lo, hi = config.q_init
         for lane, seed in enumerate(np.asarray(seeds)):
             init = np.random.default_rng([int(seed), 1]).uniform(lo, hi, self.weights.shape[1:])
@@ -292,20 +352,34 @@ class QAgent(_Agent):
         self._choice = np.zeros((self.batch, n), dtype=np.int64)
         self._qsel = np.zeros((self.batch, n))
 
-    def act(self, obs: np.ndarray, greedy: bool = False,
-            active: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: np.ndarray, greedy: bool = False, active: np.ndarray | None = None
+    ) -> np.ndarray:
         """Each joint's action ``(B, n)`` by Eq. 6 (or the best one when ``greedy``).
 
         Lanes where ``active`` is false draw nothing and keep their random stream.
         """
         self.coder.indices(obs, self._idx)
-        q_act(self.weights, self._idx, self.config.temperature, greedy, self._active(active),
-              self.rng,
-              self._choice, self._qsel)
+        q_act(
+            self.weights,
+            self._idx,
+            self.config.temperature,
+            greedy,
+            self._active(active),
+            self.rng,
+            self._choice,
+            self._qsel,
+        )
         return self.actions[self._choice]
 
-    def learn(self, obs_next: np.ndarray, reward: np.ndarray, terminal: np.ndarray,
-              done: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+    def learn(
+        self,
+        obs_next: np.ndarray,
+        reward: np.ndarray,
+        terminal: np.ndarray,
+        done: np.ndarray,
+        active: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Eq. 5 for every joint's chosen action and the queued pairs before it.
 
         ``delta_j = r + gamma * max_l Q_j(y, l) - Q_j(x, a_j)`` (no bootstrap after a
@@ -319,10 +393,24 @@ class QAgent(_Agent):
         self.coder.indices(obs_next, self._idx_next)
         _, beta = self.step_sizes
         delta = np.empty((self.batch, self.n))
-        q_learn(self.weights, self._idx, self._idx_next, self._choice, self._qsel,
-                np.asarray(reward, float), np.asarray(terminal, bool), np.asarray(done, bool),
-                self._active(active), self.queue.idx, self.queue.extra, self.queue.length, beta, self.config.gamma,
-                self.config.lam, delta)
+        q_learn(
+            self.weights,
+            self._idx,
+            self._idx_next,
+            self._choice,
+            self._qsel,
+            np.asarray(reward, float),
+            np.asarray(terminal, bool),
+            np.asarray(done, bool),
+            self._active(active),
+            self.queue.idx,
+            self.queue.extra,
+            self.queue.length,
+            beta,
+            self.config.gamma,
+            self.config.lam,
+            delta,
+        )
         return delta
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
@@ -337,11 +425,11 @@ class QAgent(_Agent):
 
 @nb.njit(cache=True)
 def _q_row(w, b, j, idx_b, out):  # pragma: no cover
-    for l in range(out.shape[0]):
-        out[l] = 0.0
+    for act in range(out.shape[0]):
+        out[act] = 0.0
     for t in range(idx_b.shape[0]):
-        for l in range(out.shape[0]):
-            out[l] += w[b, j, idx_b[t], l]
+        for act in range(out.shape[0]):
+            out[act] += w[b, j, idx_b[t], act]
 
 
 @nb.njit(cache=True)
@@ -356,30 +444,46 @@ def q_act(w, idx, temperature, greedy, active, rng, choice, qsel):  # pragma: no
         for j in range(w.shape[1]):
             _q_row(w, b, j, idx[b], q)
             best = 0
-            for l in range(1, count):
-                if q[l] > q[best]:
-                    best = l
+            for act in range(1, count):
+                if q[act] > q[best]:
+                    best = act
             pick = best
             if not greedy:
                 total = 0.0
-                for l in range(count):
-                    p[l] = np.exp((q[l] - q[best]) / temperature)
-                    total += p[l]
+                for act in range(count):
+                    p[act] = np.exp((q[act] - q[best]) / temperature)
+                    total += p[act]
                 u = uniform(rng, b) * total
                 pick = count - 1
                 acc = 0.0
-                for l in range(count):
-                    acc += p[l]
+                for act in range(count):
+                    acc += p[act]
                     if u < acc:
-                        pick = l
+                        pick = act
                         break
             choice[b, j] = pick
             qsel[b, j] = q[pick]
 
 
 @nb.njit(cache=True)
-def q_learn(w, idx, idx_next, choice, qsel, reward, terminal, done, active,  # pragma: no cover
-            q_idx, q_act_, q_len, beta, gamma, lam, delta):
+def q_learn(
+    w,
+    idx,
+    idx_next,
+    choice,
+    qsel,
+    reward,
+    terminal,
+    done,
+    active,  # pragma: no cover
+    q_idx,
+    q_act_,
+    q_len,
+    beta,
+    gamma,
+    lam,
+    delta,
+):
     """Eq. 5 with the trace queue for every lane (see :meth:`QAgent.learn`)."""
     n, count = w.shape[1], w.shape[3]
     big_k, tilings = q_idx.shape[1], q_idx.shape[2]
@@ -411,8 +515,9 @@ def q_learn(w, idx, idx_next, choice, qsel, reward, terminal, done, active,  # p
             q_len[b] = 0
 
 
-def make_agent(config: AgentConfig, lower: np.ndarray, upper: np.ndarray,
-               seeds: np.ndarray) -> AHCAgent | QAgent:
+def make_agent(
+    config: AgentConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+) -> AHCAgent | QAgent:
     """The learner of ``config.kind`` for an arm with joint limits ``lower``/``upper``."""
     cls = AHCAgent if config.kind == "ahc" else QAgent
     return cls(config, lower, upper, seeds)

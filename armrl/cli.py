@@ -17,7 +17,6 @@ Commands
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import shutil
 import sys
 import time
@@ -68,18 +67,23 @@ def _train_config(args: argparse.Namespace):
     return config_from_table(table, args.experiment, table1=args.table1)
 
 
-def _progress(trainer, cycle_start: float, started: float, steps_before: int):
+def _progress(trainer, started: float):
+    """A progress line on a terminal: cycle, trials, successes so far, steps per second."""
     cfg = trainer.config
     total = cfg.trials * cfg.seeds
-    state = {"calls": 0}
+    state = {"calls": 0, "steps": trainer.total_steps}
 
-    def on_step(active: int) -> None:
+    def on_step(trials: int, successes: int) -> None:
         state["calls"] += 1
         if state["calls"] % 2000 or not sys.stderr.isatty():
             return
-        rate = (steps_before + state["calls"] * cfg.seeds) / max(time.perf_counter() - started, 1e-9)
-        sys.stderr.write(f"\rcycle {trainer.cycle + 1}/{cfg.cycles}  lanes running {active:4d}  "
-                         f"{rate:10.0f} steps/s  {total} trials per cycle")
+        rate = (state["steps"] + state["calls"] * cfg.seeds) / max(
+            time.perf_counter() - started, 1e-9
+        )
+        sys.stderr.write(
+            f"\rcycle {trainer.cycle + 1}/{cfg.cycles}  trials {trials}/{total}  "
+            f"successes {successes}  {rate:9.0f} steps/s"
+        )
         sys.stderr.flush()
 
     return on_step
@@ -92,35 +96,40 @@ def cmd_train(args: argparse.Namespace) -> int:
     config = _train_config(args)
     out = Path(args.out) if args.out else default_out(config.experiment)
     if (out / "config.toml").exists() and not args.force:
-        print(f"armrl train: {out} already holds a run; use --force to overwrite it",
-              file=sys.stderr)
+        print(
+            f"armrl train: {out} already holds a run; use --force to overwrite it", file=sys.stderr
+        )
         return 2
     if args.force and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     trainer = Trainer(config)
     write_config(out, config)
-    print(f"armrl train {config.experiment}: {config.seeds} seed(s) x {config.cycles} cycle(s) "
-          f"x {config.trials} trials -> {out}")
+    print(
+        f"armrl train {config.experiment}: {config.seeds} seed(s) x {config.cycles} cycle(s) "
+        f"x {config.trials} trials -> {out}"
+    )
     started = time.perf_counter()
     for _ in range(config.cycles):
-        cycle_start = time.perf_counter()
-        rows = trainer.run_cycle(_progress(trainer, cycle_start, started, trainer.total_steps))
+        rows = trainer.run_cycle(_progress(trainer, started))
         wall = time.perf_counter() - started
-        succ = np.array([r["successes"] for r in rows])
-        steps = np.array([r["mean_steps"] for r in rows])
+        mean = {k: np.mean([r[k] for r in rows]) for k in rows[0] if k != "experiment"}
         if sys.stderr.isatty():
             sys.stderr.write("\r" + " " * 90 + "\r")
-        print(f"cycle {trainer.cycle:4d}  successes {succ.mean():8.1f}/{config.trials}  "
-              f"steps/trial {steps.mean():6.2f}  collisions {np.mean([r['collisions'] for r in rows]):7.1f}  "
-              f"limits {np.mean([r['joint_limits'] for r in rows]):7.1f}  "
-              f"V(start) {np.mean([r['v_start'] for r in rows]):+.3f}  "
-              f"{trainer.total_steps / wall:9.0f} steps/s", flush=True)
+        print(
+            f"cycle {trainer.cycle:4d}  successes {mean['successes']:8.1f}/{config.trials}  "
+            f"steps/trial {mean['mean_steps']:6.2f}  collisions {mean['collisions']:7.1f}  "
+            f"limits {mean['joint_limits']:7.1f}  V(start) {mean['v_start']:+.3f}  "
+            f"{trainer.total_steps / wall:9.0f} steps/s",
+            flush=True,
+        )
         write_metrics(out, trainer.rows)
         write_agents(out, trainer)
     summary = write_summary(out, trainer, time.perf_counter() - started)
-    print(f"done in {summary['wall_seconds']:.1f} s, {summary['steps_per_second']:.0f} steps/s, "
-          f"memory {summary['memory_bytes'] / 1024:.0f} KiB per agent; wrote {out}")
+    print(
+        f"done in {summary['wall_seconds']:.1f} s, {summary['steps_per_second']:.0f} steps/s, "
+        f"memory {summary['memory_bytes'] / 1024:.0f} KiB per agent; wrote {out}"
+    )
     return 0
 
 
@@ -133,10 +142,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for greedy in (False, True):
         res = evaluate(scene, agent, config.control, args.trials, greedy=greedy, seed=args.seed)
         label = "greedy     " if greedy else "exploring  "
-        print(f"{label} successes {res['successes'].mean():8.1f}/{args.trials}  "
-              f"steps/trial {res['mean_steps'].mean():6.2f}  "
-              f"collisions {res['collisions'].mean():7.1f}  limits {res['joint_limits'].mean():7.1f}  "
-              f"timeouts {res['timeouts'].mean():7.1f}")
+        print(
+            f"{label} successes {res['successes'].mean():8.1f}/{args.trials}  "
+            f"steps/trial {res['mean_steps'].mean():6.2f}  "
+            f"collisions {res['collisions'].mean():7.1f}  "
+            f"limits {res['joint_limits'].mean():7.1f}  "
+            f"timeouts {res['timeouts'].mean():7.1f}"
+        )
     return 0
 
 
@@ -148,16 +160,24 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"scene {scene.config.name} ({scene.path})")
     print(f"arm {arm.path}: {arm.n_joints} joints {arm.joint_names}")
     for k, name in enumerate(arm.joint_names):
-        print(f"  {name}: limits [{arm.lower[k]:+.3f}, {arm.upper[k]:+.3f}] rad, "
-              f"effort {arm.effort[k]:g} Nm")
+        print(
+            f"  {name}: limits [{arm.lower[k]:+.3f}, {arm.upper[k]:+.3f}] rad, "
+            f"effort {arm.effort[k]:g} Nm"
+        )
     inner, outer = arm.reach()
-    print(f"reach {inner:.3f} m to {outer:.3f} m; goal {scene.goal.tolist()} "
-          f"(tolerance {scene.config.goal.tolerance} m)")
+    print(
+        f"reach {inner:.3f} m to {outer:.3f} m; goal {scene.goal.tolist()} "
+        f"(tolerance {scene.config.goal.tolerance} m)"
+    )
     for o in scene.obstacles:
-        shape = f"radius {o.radius}" if o.kind == "circle" else f"size {list(o.size)} angle {o.angle}"
+        shape = (
+            f"radius {o.radius}" if o.kind == "circle" else f"size {list(o.size)} angle {o.angle}"
+        )
         print(f"  obstacle {o.name}: {o.kind} at {list(o.center)} {shape}")
-    print(f"time step {scene.config.sim.dt} s x {scene.config.sim.substeps} substeps = control "
-          f"period {scene.control_period:.3f} s; {scene.config.sim.max_steps} steps per trial")
+    print(
+        f"time step {scene.config.sim.dt} s x {scene.config.sim.substeps} substeps = control "
+        f"period {scene.control_period:.3f} s; {scene.config.sim.max_steps} steps per trial"
+    )
     return 0
 
 
@@ -177,8 +197,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
             events[info["event"]] = events.get(info["event"], 0) + 1
             obs, info = env.reset()
     wall = time.perf_counter() - started
-    print(f"random policy ({args.control}): {steps} steps, {trials} trials, events {events}, "
-          f"{steps / wall:.0f} steps/s")
+    print(
+        f"random policy ({args.control}): {steps} steps, {trials} trials, events {events}, "
+        f"{steps / wall:.0f} steps/s"
+    )
     return 0
 
 
@@ -253,10 +275,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene")
     p.add_argument("--urdf")
     p.add_argument("--config", help="TOML file with overrides of the experiment's preset")
-    p.add_argument("--table1", action="store_true",
-                   help="Table 1's parameters exactly, without armrl's measured deviations")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override one key, e.g. --set agent.beta=0.0005 (repeatable)")
+    p.add_argument(
+        "--table1",
+        action="store_true",
+        help="Table 1's parameters exactly, without armrl's measured deviations",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override one key, e.g. --set agent.beta=0.0005 (repeatable)",
+    )
     p.add_argument("--out", help="run directory (default runs/EXPERIMENT-TIMESTAMP)")
     p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
     p.set_defaults(func=cmd_train)
@@ -270,39 +299,92 @@ def build_parser() -> argparse.ArgumentParser:
     from armrl.crosscheck import Tolerances
 
     tol = Tolerances()
-    p = sub.add_parser("crosscheck", help="cross-check the simulator against PyBullet and MuJoCo",
-                       description="Run the same random states, torques and PD commands through "
-                       "armrl and PyBullet (and MuJoCo if installed), and the same random "
-                       "configurations through armrl's and PyBullet's collision checks; exit 1 "
-                       "when a figure exceeds its tolerance.")
+    p = sub.add_parser(
+        "crosscheck",
+        help="cross-check the simulator against PyBullet and MuJoCo",
+        description="Run the same random states, torques and PD commands through "
+        "armrl and PyBullet (and MuJoCo if installed), and the same random "
+        "configurations through armrl's and PyBullet's collision checks; exit 1 "
+        "when a figure exceeds its tolerance.",
+    )
     source = p.add_mutually_exclusive_group()
     source.add_argument("--urdf", help="an arm alone (random obstacles for the collision part)")
     source.add_argument("--scene", help="a scene file (default: the packaged paper scene)")
-    p.add_argument("--trajectories", type=_positive(int), default=8, metavar="K",
-                   help="random start states, run as K lanes (default 8)")
-    p.add_argument("--seconds", type=_positive(float), default=1.0, metavar="T",
-                   help="duration of each trajectory (default 1)")
+    p.add_argument(
+        "--trajectories",
+        type=_positive(int),
+        default=8,
+        metavar="K",
+        help="random start states, run as K lanes (default 8)",
+    )
+    p.add_argument(
+        "--seconds",
+        type=_positive(float),
+        default=1.0,
+        metavar="T",
+        help="duration of each trajectory (default 1)",
+    )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--configurations", type=_positive(int), default=300, metavar="N",
-                   help="random configurations of the collision part (default 300)")
-    p.add_argument("--band", type=float, default=1e-3, metavar="M",
-                   help="skip configurations this close (m) to contact (default 1e-3)")
+    p.add_argument(
+        "--configurations",
+        type=_positive(int),
+        default=300,
+        metavar="N",
+        help="random configurations of the collision part (default 300)",
+    )
+    p.add_argument(
+        "--band",
+        type=float,
+        default=1e-3,
+        metavar="M",
+        help="skip configurations this close (m) to contact (default 1e-3)",
+    )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--no-mujoco", action="store_true", help="skip MuJoCo even if installed")
-    p.add_argument("--accel-tol", type=float, default=tol.acceleration,
-                   help=f"relative acceleration error (default {tol.acceleration:g})")
-    p.add_argument("--trajectory-tol", type=float, default=tol.trajectory,
-                   help=f"|q| and |dq| divergence (default {tol.trajectory:g})")
-    p.add_argument("--horizon", type=_positive(float), default=tol.horizon,
-                   help=f"seconds the trajectory tolerance covers (default {tol.horizon:g})")
-    p.add_argument("--collision-tol", type=int, default=tol.collisions,
-                   help=f"contact disagreements (default {tol.collisions})")
-    p.add_argument("--distance-tol", type=float, default=tol.distance,
-                   help=f"distance error of separated pairs in m (default {tol.distance:g})")
-    p.add_argument("--perturb-mass", type=_positive(float), default=1.0, metavar="SCALE",
-                   help="test of the check itself: scale PyBullet's link masses")
-    p.add_argument("--perturb-obstacles", type=float, default=0.0, metavar="SHIFT",
-                   help="test of the check itself: shift PyBullet's obstacles along x (m)")
+    p.add_argument(
+        "--accel-tol",
+        type=float,
+        default=tol.acceleration,
+        help=f"relative acceleration error (default {tol.acceleration:g})",
+    )
+    p.add_argument(
+        "--trajectory-tol",
+        type=float,
+        default=tol.trajectory,
+        help=f"|q| and |dq| divergence (default {tol.trajectory:g})",
+    )
+    p.add_argument(
+        "--horizon",
+        type=_positive(float),
+        default=tol.horizon,
+        help=f"seconds the trajectory tolerance covers (default {tol.horizon:g})",
+    )
+    p.add_argument(
+        "--collision-tol",
+        type=int,
+        default=tol.collisions,
+        help=f"contact disagreements (default {tol.collisions})",
+    )
+    p.add_argument(
+        "--distance-tol",
+        type=float,
+        default=tol.distance,
+        help=f"distance error of separated pairs in m (default {tol.distance:g})",
+    )
+    p.add_argument(
+        "--perturb-mass",
+        type=_positive(float),
+        default=1.0,
+        metavar="SCALE",
+        help="test of the check itself: scale PyBullet's link masses",
+    )
+    p.add_argument(
+        "--perturb-obstacles",
+        type=float,
+        default=0.0,
+        metavar="SHIFT",
+        help="test of the check itself: shift PyBullet's obstacles along x (m)",
+    )
     p.set_defaults(func=cmd_crosscheck)
     return parser
 

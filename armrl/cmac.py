@@ -28,7 +28,6 @@ import numpy as np
 from armrl.config import field
 
 
-
 @dataclass(frozen=True)
 class CMACConfig:
     """Resolution of the CMACs (the same for every CMAC of an agent)."""
@@ -37,6 +36,11 @@ class CMACConfig:
     angle_tiles: int = field(6, ge=1, le=64, doc="cells per joint-angle dimension per tiling")
     velocity_tiles: int = field(5, ge=1, le=64, doc="cells per joint-velocity dimension")
     velocity_range: float = field(8.0, gt=0.0, doc="velocities covered: +-velocity_range (rad/s)")
+    dtype: str = field(
+        "float32",
+        choices=("float32", "float64"),
+        doc="weight precision (sums and updates are computed in float64)",
+    )
 
 
 class TileCoder:
@@ -57,8 +61,9 @@ class TileCoder:
         Number of weights of one CMAC: ``T * prod(tiles + 1)``.
     """
 
-    def __init__(self, lower: np.ndarray, upper: np.ndarray, tiles: np.ndarray,
-                 tilings: int) -> None:
+    def __init__(
+        self, lower: np.ndarray, upper: np.ndarray, tiles: np.ndarray, tilings: int
+    ) -> None:
         self.lower = np.asarray(lower, dtype=np.float64)
         self.upper = np.asarray(upper, dtype=np.float64)
         self.tiles = np.asarray(tiles, dtype=np.int64)
@@ -71,8 +76,9 @@ class TileCoder:
         self.per_tiling = int(np.prod(cells))
         self.size = self.tilings * self.per_tiling
         disp = 2 * np.arange(self.dim) + 1
-        self.offsets = ((np.arange(self.tilings)[:, None] * disp[None, :]) % self.tilings
-                        ) / self.tilings
+        self.offsets = (
+            (np.arange(self.tilings)[:, None] * disp[None, :]) % self.tilings
+        ) / self.tilings
 
     @classmethod
     def for_arm(cls, lower: np.ndarray, upper: np.ndarray, config: CMACConfig) -> TileCoder:
@@ -104,8 +110,16 @@ class TileCoder:
             raise ValueError(f"states must have shape (B, {self.dim}), got {x.shape}")
         if out is None:
             out = np.empty((x.shape[0], self.tilings), dtype=np.int64)
-        tile_indices(x, self.lower, self.inv_width, self.tiles, self.offsets, self.strides,
-                     self.per_tiling, out)
+        tile_indices(
+            x,
+            self.lower,
+            self.inv_width,
+            self.tiles,
+            self.offsets,
+            self.strides,
+            self.per_tiling,
+            out,
+        )
         return out
 
 

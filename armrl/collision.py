@@ -85,8 +85,9 @@ class Obstacle:
             shape = coal.Cylinder(self.radius, OBSTACLE_HEIGHT)
         else:
             shape = coal.Box(self.size[0], self.size[1], OBSTACLE_HEIGHT)
-        placement = pin.SE3(pin.utils.rotate("z", self.angle),
-                            np.array([self.center[0], self.center[1], z]))
+        placement = pin.SE3(
+            pin.utils.rotate("z", self.angle), np.array([self.center[0], self.center[1], z])
+        )
         return pin.GeometryObject(f"obstacle:{self.name}", 0, 0, placement, shape)
 
 
@@ -137,8 +138,9 @@ class CollisionChecker:
         if self._pool is None:
             self._pool = pin.GeometryPool(self.arm.model, self.geometry_model, max(self.threads, 1))
             self._pool.update(self.geometry_data)  # the requests of _configure
-        return np.asarray(pin.computeCollisionsInParallel(self.threads, self._pool, q.T, True),
-                          dtype=bool)
+        return np.asarray(
+            pin.computeCollisionsInParallel(self.threads, self._pool, q.T, True), dtype=bool
+        )
 
     def first_contact(self, q: np.ndarray) -> tuple[int, int]:
         """For one configuration ``(n,)``: ``(joint index, obstacle index)`` of a touching pair,

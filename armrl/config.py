@@ -21,9 +21,16 @@ from armrl.errors import ConfigError
 T = TypeVar("T")
 
 
-def field(default: Any, *, gt: float | None = None, ge: float | None = None,
-          le: float | None = None, lt: float | None = None,
-          choices: tuple[Any, ...] | None = None, doc: str = "") -> Any:
+def field(
+    default: Any,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+    choices: tuple[Any, ...] | None = None,
+    doc: str = "",
+) -> Any:
     """A dataclass field with range or choice checks applied by :func:`from_table`."""
     meta = {"gt": gt, "ge": ge, "le": le, "lt": lt, "choices": choices, "doc": doc}
     if isinstance(default, (list, dict)):
@@ -81,7 +88,10 @@ def _coerce(value: Any, hint: Any, key: str, error: type[ValueError]) -> Any:
             return tuple(_coerce(v, args[0], f"{key}[{i}]", error) for i, v in enumerate(value))
         if len(value) != len(args):
             raise error(f"{key}: expected {len(args)} values, got {len(value)}")
-        return tuple(_coerce(v, a, f"{key}[{i}]", error) for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(
+            _coerce(v, a, f"{key}[{i}]", error)
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
     if dataclasses.is_dataclass(hint):
         return from_table(hint, value, key, error)
     raise TypeError(f"unsupported config type {hint!r} for {key}")  # programming error
@@ -95,15 +105,20 @@ def _check_range(value: Any, f: dataclasses.Field, key: str, error: type[ValueEr
     for v in values:
         if not isinstance(v, (int, float)) or v is None:
             continue
-        for name, ok, sign in (("gt", lambda a, b: a > b, ">"), ("ge", lambda a, b: a >= b, ">="),
-                               ("lt", lambda a, b: a < b, "<"), ("le", lambda a, b: a <= b, "<=")):
+        for name, ok, sign in (
+            ("gt", lambda a, b: a > b, ">"),
+            ("ge", lambda a, b: a >= b, ">="),
+            ("lt", lambda a, b: a < b, "<"),
+            ("le", lambda a, b: a <= b, "<="),
+        ):
             bound = m.get(name)
             if bound is not None and not ok(v, bound):
                 raise error(f"{key}: must be {sign} {bound}, got {v!r}")
 
 
-def from_table(cls: type[T], table: Any, prefix: str = "",
-               error: type[ValueError] = ConfigError) -> T:
+def from_table(
+    cls: type[T], table: Any, prefix: str = "", error: type[ValueError] = ConfigError
+) -> T:
     """Build dataclass ``cls`` from a TOML table, validating every key.
 
     Parameters
@@ -130,8 +145,10 @@ def from_table(cls: type[T], table: Any, prefix: str = "",
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(table) - set(fields))
     if unknown:
-        raise error(f"{prefix + '.' if prefix else ''}{unknown[0]}: unknown key "
-                    f"(known keys: {', '.join(sorted(fields))})")
+        raise error(
+            f"{prefix + '.' if prefix else ''}{unknown[0]}: unknown key "
+            f"(known keys: {', '.join(sorted(fields))})"
+        )
     kwargs = {}
     for name, f in fields.items():
         key = f"{prefix}.{name}" if prefix else name

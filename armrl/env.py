@@ -67,8 +67,12 @@ class ArmEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, scene: Scene | str | os.PathLike | None = None, control: str = "torque",
-                 render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        scene: Scene | str | os.PathLike | None = None,
+        control: str = "torque",
+        render_mode: str | None = None,
+    ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r} is not supported")
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
@@ -79,7 +83,9 @@ class ArmEnv(gym.Env):
         low = np.stack([arm.lower, -vmax], axis=1).ravel()
         high = np.stack([arm.upper, vmax], axis=1).ravel()
         self.observation_space = spaces.Box(low, high, dtype=np.float64)
-        bound = arm.effort if control == "torque" else np.full(arm.n_joints, cfg.max_position_change)
+        bound = (
+            arm.effort if control == "torque" else np.full(arm.n_joints, cfg.max_position_change)
+        )
         self.action_space = spaces.Box(-bound, bound, dtype=np.float64)
 
     def _obs(self) -> np.ndarray:
@@ -87,8 +93,9 @@ class ArmEnv(gym.Env):
         # a lane stopped at a limit or in contact lies a hair outside its bounds
         return np.clip(obs, self.observation_space.low, self.observation_space.high)
 
-    def reset(self, *, seed: int | None = None,
-              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start a trial at a random collision-free configuration at rest.
 
         ``options={"q": angles}`` starts from the given configuration instead.
@@ -104,10 +111,14 @@ class ArmEnv(gym.Env):
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """One control step (``sim.substeps`` integration steps)."""
         result = self.sim.step(np.asarray(action, dtype=float).reshape(1, -1))
-        info = self._info(EVENT_NAMES[result.event[0]], result.hit_joint[0],
-                          result.hit_obstacle[0])
-        return (self._obs(), float(result.reward[0]), bool(result.terminated[0]),
-                bool(result.truncated[0]), info)
+        info = self._info(EVENT_NAMES[result.event[0]], result.hit_joint[0], result.hit_obstacle[0])
+        return (
+            self._obs(),
+            float(result.reward[0]),
+            bool(result.terminated[0]),
+            bool(result.truncated[0]),
+            info,
+        )
 
     def _info(self, event: str | None, joint: int, obstacle: int) -> dict[str, Any]:
         hit = None
@@ -115,5 +126,9 @@ class ArmEnv(gym.Env):
             hit = self.scene.obstacles[obstacle].name
         elif event == "joint_limit":
             hit = self.scene.arm.joint_names[joint]
-        return {"event": event, "hit": hit, "end_effector": self.sim.end_effector()[0],
-                "steps": int(self.sim.steps[0])}
+        return {
+            "event": event,
+            "hit": hit,
+            "end_effector": self.sim.end_effector()[0],
+            "steps": int(self.sim.steps[0]),
+        }

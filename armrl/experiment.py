@@ -32,9 +32,21 @@ from armrl.scene import Scene, load_scene
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
 
 EXPERIMENTS = ("ahc-pos", "ahc-tor", "q-pos", "q-tor")
-METRIC_COLUMNS = ("experiment", "seed", "cycle", "trials", "successes", "collisions",
-                  "joint_limits", "timeouts", "steps", "mean_steps", "blowups",
-                  "collision_reward", "v_start")
+METRIC_COLUMNS = (
+    "experiment",
+    "seed",
+    "cycle",
+    "trials",
+    "successes",
+    "collisions",
+    "joint_limits",
+    "timeouts",
+    "steps",
+    "mean_steps",
+    "blowups",
+    "collision_reward",
+    "v_start",
+)
 
 # Table 1 of the paper.  Deviations are applied from ``DEVIATIONS`` below; the measured
 # reasons are in docs/learning.md.
@@ -50,7 +62,7 @@ DEVIATIONS = {
     "ahc-pos": {"beta": 0.0005},
     # Table 1's sigma_start = 10 Nm throws this 0.5 kg-per-link arm into its joint limits in
     # 3.6 steps on average; after 8 cycles it still succeeds in under 1 % of trials.  With
-    # 2 Nm it succeeds in 94 % after 6 cycles.
+    # 2 Nm it succeeds in 86 % of trials in cycle 6 (mean of 4 seeds).
     "ahc-tor": {"sigma_start": 2.0},
 }
 CONTROL = {"ahc-pos": "position", "ahc-tor": "torque", "q-pos": "position", "q-tor": "torque"}
@@ -94,8 +106,9 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
     return dataclasses.replace(base, **overrides)
 
 
-def config_from_table(table: dict, experiment: str | None = None,
-                      table1: bool = False) -> TrainConfig:
+def config_from_table(
+    table: dict, experiment: str | None = None, table1: bool = False
+) -> TrainConfig:
     """A :class:`TrainConfig` from a TOML table, on top of the experiment's preset."""
     name = experiment or table.get("experiment", "ahc-pos")
     base = dataclasses.asdict(preset(name, table1=table1))
@@ -156,15 +169,20 @@ class Trainer:
         self.seeds = config.seed + np.arange(config.seeds)
         self.sim = BatchSim(self.scene, config.seeds, config.control, config.threads)
         arm = self.scene.arm
-        self.sampler = StartSampler(self.sim, [np.random.default_rng([int(s), 0])
-                                               for s in self.seeds])
+        self.sampler = StartSampler(
+            self.sim, [np.random.default_rng([int(s), 0]) for s in self.seeds]
+        )
         self.agent = make_agent(config.agent, arm.lower, arm.upper, self.seeds)
         self.cycle = 0
         self.rows: list[dict] = []
         self.total_steps = 0
 
-    def run_cycle(self, on_step: Callable[[int], None] | None = None) -> list[dict]:
-        """Train every lane for one cycle of ``config.trials`` trials; return its metric rows."""
+    def run_cycle(self, on_step: Callable[[int, int], None] | None = None) -> list[dict]:
+        """Train every lane for one cycle of ``config.trials`` trials; return its metric rows.
+
+        ``on_step(trials, successes)`` is called after every control step with the totals
+        over lanes so far in this cycle (for progress bars).
+        """
         cfg, sim, agent = self.config, self.sim, self.agent
         lanes = np.arange(cfg.seeds)
         counts = np.zeros((cfg.seeds, 7))
@@ -185,27 +203,37 @@ class Trainer:
                 self.sampler.reset(restart)
                 v_start[restart] += agent.value(sim.observation())[restart]
             if on_step is not None:
-                on_step(int(active.sum()))
+                on_step(int(trials.sum()), int(counts[:, 1].sum()))
         self.cycle += 1
         self.total_steps += int(counts[:, 0].sum())
         rows = []
         for lane, seed in enumerate(self.seeds):
             c = counts[lane]
             crashes = c[2] + c[3]
-            rows.append({
-                "experiment": cfg.experiment, "seed": int(seed), "cycle": self.cycle,
-                "trials": int(trials[lane]), "successes": int(c[1]), "collisions": int(c[2]),
-                "joint_limits": int(c[3]), "timeouts": int(c[4]), "steps": int(c[0]),
-                "mean_steps": c[0] / trials[lane], "blowups": int(c[5]),
-                "collision_reward": c[6] / crashes if crashes else 0.0,
-                "v_start": v_start[lane] / trials[lane],
-            })
+            rows.append(
+                {
+                    "experiment": cfg.experiment,
+                    "seed": int(seed),
+                    "cycle": self.cycle,
+                    "trials": int(trials[lane]),
+                    "successes": int(c[1]),
+                    "collisions": int(c[2]),
+                    "joint_limits": int(c[3]),
+                    "timeouts": int(c[4]),
+                    "steps": int(c[0]),
+                    "mean_steps": c[0] / trials[lane],
+                    "blowups": int(c[5]),
+                    "collision_reward": c[6] / crashes if crashes else 0.0,
+                    "v_start": v_start[lane] / trials[lane],
+                }
+            )
         self.rows.extend(rows)
         return rows
 
 
-def evaluate(scene: Scene, agent, control: str, trials: int, greedy: bool,
-             seed: int = 12345) -> dict[str, np.ndarray]:
+def evaluate(
+    scene: Scene, agent, control: str, trials: int, greedy: bool, seed: int = 12345
+) -> dict[str, np.ndarray]:
     """Run a trained batch of learners for ``trials`` trials per lane without learning.
 
     Returns per-lane arrays ``successes``, ``collisions``, ``joint_limits``,
@@ -228,9 +256,15 @@ def evaluate(scene: Scene, agent, control: str, trials: int, greedy: bool,
         if restart.size:
             sampler.reset(restart)
     agent.rng[...] = saved
-    return {"successes": counts[:, 1], "collisions": counts[:, 2], "joint_limits": counts[:, 3],
-            "timeouts": counts[:, 4], "blowups": counts[:, 5], "steps": counts[:, 0],
-            "mean_steps": counts[:, 0] / np.maximum(done_trials, 1)}
+    return {
+        "successes": counts[:, 1],
+        "collisions": counts[:, 2],
+        "joint_limits": counts[:, 3],
+        "timeouts": counts[:, 4],
+        "blowups": counts[:, 5],
+        "steps": counts[:, 0],
+        "mean_steps": counts[:, 0] / np.maximum(done_trials, 1),
+    }
 
 
 def elapsed(since: float) -> float:

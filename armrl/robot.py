@@ -117,8 +117,10 @@ def _check_geometry(link: ET.Element, path: Path) -> None:
                 raise URDFError(f"{path}: {what}: <geometry> must hold exactly one shape")
             shape = shapes[0]
             if shape.tag == "capsule":
-                raise URDFError(f"{path}: {what}: <capsule> is not parsed by urdfdom (it would "
-                                "silently vanish); use <cylinder>")
+                raise URDFError(
+                    f"{path}: {what}: <capsule> is not parsed by urdfdom (it would "
+                    "silently vanish); use <cylinder>"
+                )
             if shape.tag == "cylinder":
                 for attr in ("radius", "length"):
                     if _number(shape, attr, f"{what} cylinder", path) <= 0:
@@ -131,8 +133,10 @@ def _check_geometry(link: ET.Element, path: Path) -> None:
                     raise URDFError(f"{path}: {what}: box sizes must be > 0")
             elif shape.tag == "mesh":
                 if tag == "collision":
-                    raise URDFError(f"{path}: {what}: mesh collision geometry is not supported; "
-                                    "use cylinders, boxes or spheres")
+                    raise URDFError(
+                        f"{path}: {what}: mesh collision geometry is not supported; "
+                        "use cylinders, boxes or spheres"
+                    )
                 _check_mesh(shape.get("filename"), what, path)
             else:
                 raise URDFError(f"{path}: {what}: unknown shape <{shape.tag}>")
@@ -142,8 +146,10 @@ def _check_mesh(filename: str | None, what: str, path: Path) -> None:
     if not filename:
         raise URDFError(f"{path}: {what}: mesh without filename")
     if "://" in filename and not filename.startswith("file://"):
-        raise URDFError(f"{path}: {what}: mesh URI {filename!r} is not supported; "
-                        "give a path relative to the URDF")
+        raise URDFError(
+            f"{path}: {what}: mesh URI {filename!r} is not supported; "
+            "give a path relative to the URDF"
+        )
     rel = filename.removeprefix("file://")
     folder = path.parent.resolve()
     target = (folder / rel).resolve()
@@ -170,8 +176,9 @@ def _check_inertial(link: ET.Element, path: Path) -> float:
     if inertia is None:
         raise URDFError(f"{path}: link '{name}': <inertial> without <inertia>")
     keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
-    ixx, ixy, ixz, iyy, iyz, izz = (_number(inertia, k, f"link '{name}' inertia", path)
-                                    for k in keys)
+    ixx, ixy, ixz, iyy, iyz, izz = (
+        _number(inertia, k, f"link '{name}' inertia", path) for k in keys
+    )
     matrix = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     if np.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, abs(matrix).max()):
         raise URDFError(f"{path}: link '{name}': inertia matrix is not positive semi-definite")
@@ -205,8 +212,10 @@ def _check_structure(root: ET.Element, path: Path) -> None:
             raise URDFError(f"{path}: duplicate joint '{name}'")
         joint_names.add(name)
         if kind not in ("revolute", "fixed"):
-            raise URDFError(f"{path}: joint '{name}' has type '{kind}'; armrl supports planar "
-                            "arms of 'revolute' (with limits) and 'fixed' joints only")
+            raise URDFError(
+                f"{path}: joint '{name}' has type '{kind}'; armrl supports planar "
+                "arms of 'revolute' (with limits) and 'fixed' joints only"
+            )
         par, chi = joint.find("parent"), joint.find("child")
         if par is None or chi is None:
             raise URDFError(f"{path}: joint '{name}' needs <parent> and <child>")
@@ -221,8 +230,9 @@ def _check_structure(root: ET.Element, path: Path) -> None:
         _check_origin(joint, f"joint '{name}'", path)
         if kind == "revolute":
             axis = joint.find("axis")
-            xyz = _floats(axis.get("xyz") if axis is not None else "1 0 0", 3,
-                          f"joint '{name}' axis", path)
+            xyz = _floats(
+                axis.get("xyz") if axis is not None else "1 0 0", 3, f"joint '{name}' axis", path
+            )
             if np.linalg.norm(xyz) < 1e-9:
                 raise URDFError(f"{path}: joint '{name}': zero axis")
             limit = joint.find("limit")
@@ -242,13 +252,17 @@ def _check_structure(root: ET.Element, path: Path) -> None:
     order = _tree_order(roots[0], children)
     if len(order) != len(links):
         loose = sorted(set(links) - set(order))
-        raise URDFError(f"{path}: links {loose[:5]} are not connected to the root link "
-                        f"'{roots[0]}': their joints form a loop")
+        raise URDFError(
+            f"{path}: links {loose[:5]} are not connected to the root link "
+            f"'{roots[0]}': their joints form a loop"
+        )
     # only now is every fixed joint known, whatever the order of the file
     for name, c in moved:
         if _welded_mass(c, children, masses) <= 0:
-            raise URDFError(f"{path}: joint '{name}' moves link '{c}', which has no mass "
-                            "(add an <inertial> with mass > 0)")
+            raise URDFError(
+                f"{path}: joint '{name}' moves link '{c}', which has no mass "
+                "(add an <inertial> with mass > 0)"
+            )
     _check_chain(order, children, path)
 
 
@@ -266,8 +280,9 @@ def _tree_order(root: str, children: dict[str, list[tuple[str, str]]]) -> list[s
     return order
 
 
-def _welded_mass(link: str, children: dict[str, list[tuple[str, str]]],
-                 masses: dict[str, float]) -> float:
+def _welded_mass(
+    link: str, children: dict[str, list[tuple[str, str]]], masses: dict[str, float]
+) -> float:
     """Mass of ``link`` and of every link welded to it by fixed joints."""
     total, stack = 0.0, [link]
     while stack:
@@ -277,8 +292,7 @@ def _welded_mass(link: str, children: dict[str, list[tuple[str, str]]],
     return total
 
 
-def _check_chain(order: list[str], children: dict[str, list[tuple[str, str]]],
-                 path: Path) -> None:
+def _check_chain(order: list[str], children: dict[str, list[tuple[str, str]]], path: Path) -> None:
     moves: dict[str, bool] = {}  # whether a revolute joint hangs anywhere below the link
     for link in reversed(order):  # children first
         moves[link] = any(kind == "revolute" or moves[c] for c, kind in children[link])
@@ -286,8 +300,10 @@ def _check_chain(order: list[str], children: dict[str, list[tuple[str, str]]],
     for link in order:
         moving = [c for c, kind in children[link] if kind == "revolute" or moves[c]]
         if len(moving) > 1:
-            raise URDFError(f"{path}: link '{link}' branches into {len(moving)} moving chains; "
-                            "armrl supports a single serial chain")
+            raise URDFError(
+                f"{path}: link '{link}' branches into {len(moving)} moving chains; "
+                "armrl supports a single serial chain"
+            )
         count += sum(kind == "revolute" for _, kind in children[link])
     if count == 0:
         raise URDFError(f"{path}: no revolute joint: nothing moves")
@@ -319,14 +335,17 @@ class Arm:
         The :class:`LinkCylinder` of every collision cylinder.
     """
 
-    def __init__(self, path: str | os.PathLike, gravity=(0.0, 0.0, 0.0),
-                 tip_frame: str | None = None) -> None:
+    def __init__(
+        self, path: str | os.PathLike, gravity=(0.0, 0.0, 0.0), tip_frame: str | None = None
+    ) -> None:
         self.path = Path(path)
         _check_structure(_parse_xml(self.path), self.path)
         try:
             model, collision, visual = pin.buildModelsFromUrdf(
-                str(self.path), str(self.path.parent),
-                geometry_types=[pin.GeometryType.COLLISION, pin.GeometryType.VISUAL])
+                str(self.path),
+                str(self.path.parent),
+                geometry_types=[pin.GeometryType.COLLISION, pin.GeometryType.VISUAL],
+            )
         except Exception as exc:  # Pinocchio raises plain RuntimeError / ValueError
             raise URDFError(f"{self.path}: Pinocchio cannot load it: {exc}") from None
         model.gravity.linear = np.asarray(gravity, dtype=float)
@@ -347,8 +366,11 @@ class Arm:
         self.plane_z = float(self.joint_frames(np.zeros(self.n_joints))[1][0, 2])
         self._pool: pin.ModelPool | None = None
         if np.any(model.damping != 0) or np.any(model.friction != 0):
-            warnings.warn(f"{self.path}: joint <dynamics> damping and friction are ignored "
-                          "(armrl simulates the rigid-body dynamics only)", stacklevel=3)
+            warnings.warn(
+                f"{self.path}: joint <dynamics> damping and friction are ignored "
+                "(armrl simulates the rigid-body dynamics only)",
+                stacklevel=3,
+            )
 
     # -- model checks ---------------------------------------------------------------------------
     def _check_planar(self) -> np.ndarray:
@@ -366,9 +388,11 @@ class Arm:
         for k in range(model.nv):
             w = jac[3:, k]
             if abs(abs(w[2]) - 1.0) > _AXIS_TOL or np.linalg.norm(w[:2]) > _AXIS_TOL:
-                raise URDFError(f"{self.path}: joint '{model.names[k + 1]}' turns about "
-                                f"{np.round(w, 6).tolist()} in the world frame, not about z: "
-                                "the arm is not planar")
+                raise URDFError(
+                    f"{self.path}: joint '{model.names[k + 1]}' turns about "
+                    f"{np.round(w, 6).tolist()} in the world frame, not about z: "
+                    "the arm is not planar"
+                )
             # the joint's local axis: world axis rotated back into the joint frame
             axes.append(data.oMi[k + 1].rotation.T @ w)
         inertias = model.inertias
@@ -378,8 +402,10 @@ class Arm:
             a = axes[j - 1]
             about_axis = float(a @ inertias[j].matrix()[3:, 3:] @ a)
             if inertias[j].mass <= 0 or about_axis <= 1e-12 * inertias[j].mass:
-                raise URDFError(f"{self.path}: joint '{model.names[j]}' moves no mass or no "
-                                "inertia about its axis")
+                raise URDFError(
+                    f"{self.path}: joint '{model.names[j]}' moves no mass or no "
+                    "inertia about its axis"
+                )
         return np.array(axes)
 
     def _cylinders(self) -> list[LinkCylinder]:
@@ -389,8 +415,15 @@ class Arm:
                 continue
             half = g.geometry.halfLength
             rot, trans = g.placement.rotation, g.placement.translation
-            out.append(LinkCylinder(g.name, g.parentJoint - 1, trans - half * rot[:, 2],
-                                    trans + half * rot[:, 2], float(g.geometry.radius)))
+            out.append(
+                LinkCylinder(
+                    g.name,
+                    g.parentJoint - 1,
+                    trans - half * rot[:, 2],
+                    trans + half * rot[:, 2],
+                    float(g.geometry.radius),
+                )
+            )
         return out
 
     def _tip(self, tip_frame: str | None) -> tuple[int, np.ndarray]:
@@ -401,17 +434,27 @@ class Arm:
             frame = model.frames[model.getFrameId(tip_frame)]
             return frame.parentJoint - 1, frame.placement.translation.copy()
         parents = {f.parentFrame for f in model.frames}
-        leaves = [f for i, f in enumerate(model.frames)
-                  if f.type == pin.FrameType.BODY and f.parentJoint == last and i not in parents
-                  and model.frames[f.parentFrame].type == pin.FrameType.FIXED_JOINT]
+        leaves = [
+            f
+            for i, f in enumerate(model.frames)
+            if f.type == pin.FrameType.BODY
+            and f.parentJoint == last
+            and i not in parents
+            and model.frames[f.parentFrame].type == pin.FrameType.FIXED_JOINT
+        ]
         if leaves:
             best = max(leaves, key=lambda f: np.linalg.norm(f.placement.translation[:2]))
             return last - 1, best.placement.translation.copy()
-        ends = [c.end if np.linalg.norm(c.end[:2]) >= np.linalg.norm(c.start[:2]) else c.start
-                for c in self.cylinders if c.joint == last - 1]
+        ends = [
+            c.end if np.linalg.norm(c.end[:2]) >= np.linalg.norm(c.start[:2]) else c.start
+            for c in self.cylinders
+            if c.joint == last - 1
+        ]
         if not ends:
-            raise URDFError(f"{self.path}: cannot find the end effector: add a fixed tip link "
-                            "or a collision cylinder to the last link")
+            raise URDFError(
+                f"{self.path}: cannot find the end effector: add a fixed tip link "
+                "or a collision cylinder to the last link"
+            )
         return last - 1, max(ends, key=lambda p: np.linalg.norm(p[:2])).copy()
 
     # -- kinematics -----------------------------------------------------------------------------
@@ -433,8 +476,11 @@ class Arm:
         for k in range(self.n_joints):
             a = self._axes[k]
             skew = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-            rq = (np.eye(3) + s[..., k, None, None] * skew
-                  + (1 - c[..., k, None, None]) * (skew @ skew))
+            rq = (
+                np.eye(3)
+                + s[..., k, None, None] * skew
+                + (1 - c[..., k, None, None]) * (skew @ skew)
+            )
             p_prev = p_prev + np.einsum("...ij,j->...i", r_prev, self._pos0[k])
             r_prev = np.einsum("...ij,jk,...kl->...il", r_prev, self._rot0[k], rq)
             rot[..., k, :, :], pos[..., k, :] = r_prev, p_prev
@@ -464,8 +510,10 @@ class Arm:
         """Inner and outer radius of the reachable annulus about the first joint (no limits)."""
         rot, pos = self.joint_frames(np.zeros(self.n_joints))
         tip = pos[self.tip_joint] + rot[self.tip_joint] @ self.tip_local
-        lengths = [np.linalg.norm((pos[k + 1] if k + 1 < self.n_joints else tip)[:2] - pos[k, :2])
-                   for k in range(self.n_joints)]
+        lengths = [
+            np.linalg.norm((pos[k + 1] if k + 1 < self.n_joints else tip)[:2] - pos[k, :2])
+            for k in range(self.n_joints)
+        ]
         outer = float(sum(lengths))
         inner = max(0.0, 2 * max(lengths) - outer)
         return inner, outer
@@ -476,8 +524,9 @@ class Arm:
         return self._pos0[0, :2].copy()
 
     # -- dynamics -------------------------------------------------------------------------------
-    def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
-                         threads: int = 1) -> np.ndarray:
+    def forward_dynamics(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, threads: int = 1
+    ) -> np.ndarray:
         """Joint accelerations by Pinocchio's articulated-body algorithm (ABA).
 
         Parameters
@@ -496,12 +545,18 @@ class Arm:
         if q.ndim == 1:
             return pin.aba(self.model, self.data, q, dq, tau).copy()
         out = np.empty_like(q)
-        self.aba_batch(np.ascontiguousarray(q), np.ascontiguousarray(dq),
-                       np.ascontiguousarray(tau), out, threads)
+        self.aba_batch(
+            np.ascontiguousarray(q),
+            np.ascontiguousarray(dq),
+            np.ascontiguousarray(tau),
+            out,
+            threads,
+        )
         return out
 
-    def aba_batch(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, out: np.ndarray,
-                  threads: int = 1) -> None:
+    def aba_batch(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, out: np.ndarray, threads: int = 1
+    ) -> None:
         """ABA on C-contiguous ``(B, n)`` arrays, written into ``out`` without copies."""
         if self._pool is None or self._pool.size() < threads:
             self._pool = pin.ModelPool(self.model, max(threads, 1))
@@ -509,15 +564,17 @@ class Arm:
 
     def kinetic_energy(self, q: np.ndarray, dq: np.ndarray) -> float:
         """Kinetic energy (J) of one state, by Pinocchio."""
-        return float(pin.computeKineticEnergy(self.model, self.data, np.asarray(q, float),
-                                              np.asarray(dq, float)))
+        return float(
+            pin.computeKineticEnergy(
+                self.model, self.data, np.asarray(q, float), np.asarray(dq, float)
+            )
+        )
 
     def __repr__(self) -> str:
         return f"Arm({str(self.path)!r}, joints={self.joint_names})"
 
 
-def load_arm(path: str | os.PathLike, gravity=(0.0, 0.0, 0.0),
-             tip_frame: str | None = None) -> Arm:
+def load_arm(path: str | os.PathLike, gravity=(0.0, 0.0, 0.0), tip_frame: str | None = None) -> Arm:
     """Load a planar serial arm from a URDF file.
 
     Raises

@@ -60,8 +60,9 @@ def write_metrics(out: Path, rows: list[dict]) -> None:
         writer = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS)
         writer.writeheader()
         for row in rows:
-            writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v)
-                             for k, v in row.items()})
+            writer.writerow(
+                {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
+            )
 
 
 def read_metrics(run: Path) -> list[dict]:
@@ -103,8 +104,9 @@ def load_agents(run: Path, config: TrainConfig, scene: Scene):
     if version != FORMAT_VERSION:
         raise ConfigError(f"{path}: format version {version}, expected {FORMAT_VERSION}")
     if str(arrays.get("kind")) != config.agent.kind:
-        raise ConfigError(f"{path}: holds '{arrays.get('kind')}' agents, config says "
-                          f"'{config.agent.kind}'")
+        raise ConfigError(
+            f"{path}: holds '{arrays.get('kind')}' agents, config says '{config.agent.kind}'"
+        )
     arm = scene.arm
     agent = make_agent(config.agent, arm.lower, arm.upper, arrays["seeds"])
     try:
@@ -123,9 +125,13 @@ def write_summary(out: Path, trainer: Trainer, wall: float) -> dict:
         "cycles": trainer.cycle,
         "trials_per_cycle": cfg.trials,
         "seeds": [int(s) for s in trainer.seeds],
-        "final": {str(s): {k: last[s][k] for k in ("successes", "mean_steps", "collisions",
-                                                      "joint_limits", "timeouts")}
-                  for s in last},
+        "final": {
+            str(s): {
+                k: last[s][k]
+                for k in ("successes", "mean_steps", "collisions", "joint_limits", "timeouts")
+            }
+            for s in last
+        },
         "memory_bytes": trainer.agent.memory_bytes,
         "wall_seconds": round(wall, 3),
         "steps_per_second": round(trainer.total_steps / wall, 1) if wall > 0 else None,

@@ -136,15 +136,19 @@ class Scene:
         Destination ``(2,)``.
     """
 
-    def __init__(self, config: SceneConfig, base: Path | None = None,
-                 path: Path | None = None, urdf: str | os.PathLike | None = None) -> None:
+    def __init__(
+        self,
+        config: SceneConfig,
+        base: Path | None = None,
+        path: Path | None = None,
+        urdf: str | os.PathLike | None = None,
+    ) -> None:
         where = str(path) if path else "scene"
         self.config, self.path = config, path
         urdf_path = Path(urdf) if urdf is not None else (base or Path.cwd()) / config.urdf
         if urdf is None and not config.urdf:
             raise SceneError(f"{where}: urdf: required key is missing")
-        self.arm: Arm = load_arm(urdf_path, gravity=config.sim.gravity,
-                                 tip_frame=config.tip_frame)
+        self.arm: Arm = load_arm(urdf_path, gravity=config.sim.gravity, tip_frame=config.tip_frame)
         self.obstacles = tuple(_obstacle(o, k, where) for k, o in enumerate(config.obstacles))
         names = [o.name for o in self.obstacles]
         if len(set(names)) != len(names):
@@ -157,8 +161,10 @@ class Scene:
         tol = self.config.goal.tolerance
         r = float(np.linalg.norm(self.goal - self.arm.base_xy))
         if not inner - tol < r < outer + tol:
-            raise SceneError(f"{where}: goal.position: {self.goal.tolist()} lies outside the arm's "
-                             f"reachable annulus ({inner:.3f} m to {outer:.3f} m from the base)")
+            raise SceneError(
+                f"{where}: goal.position: {self.goal.tolist()} lies outside the arm's "
+                f"reachable annulus ({inner:.3f} m to {outer:.3f} m from the base)"
+            )
         for k, o in enumerate(self.obstacles):
             if o.contains(self.goal, margin=tol):
                 raise SceneError(f"{where}: obstacles[{k}] ('{o.name}') covers the goal")
@@ -175,7 +181,8 @@ class Scene:
         return self.config.sim.dt * self.config.sim.substeps
 
     def __repr__(self) -> str:
-        return f"Scene({self.config.name!r}, arm={self.arm.path.name}, obstacles={len(self.obstacles)})"
+        name, arm = self.config.name, self.arm.path.name
+        return f"Scene({name!r}, arm={arm}, obstacles={len(self.obstacles)})"
 
 
 def _obstacle(o: ObstacleConfig, k: int, where: str) -> Obstacle:
@@ -191,8 +198,12 @@ def _obstacle(o: ObstacleConfig, k: int, where: str) -> Obstacle:
     return Obstacle(o.name or f"obstacle{k}", "box", o.center, size=o.size, angle=o.angle)
 
 
-def scene_from_table(table: dict, base: Path | None = None, path: Path | None = None,
-                     urdf: str | os.PathLike | None = None) -> Scene:
+def scene_from_table(
+    table: dict,
+    base: Path | None = None,
+    path: Path | None = None,
+    urdf: str | os.PathLike | None = None,
+) -> Scene:
     """Build a :class:`Scene` from a TOML table (see the module docstring)."""
     where = str(path) if path else "scene"
     try:
@@ -204,8 +215,9 @@ def scene_from_table(table: dict, base: Path | None = None, path: Path | None = 
     return Scene(config, base=base, path=path, urdf=urdf)
 
 
-def load_scene(path: str | os.PathLike | None = None,
-               urdf: str | os.PathLike | None = None) -> Scene:
+def load_scene(
+    path: str | os.PathLike | None = None, urdf: str | os.PathLike | None = None
+) -> Scene:
     """Load a scene file (default: the packaged ``scenes/paper.toml``).
 
     Parameters

@@ -131,8 +131,14 @@ class BatchSim:
         Control steps taken in each lane's current trial, ``(B,)``.
     """
 
-    def __init__(self, scene: Scene, batch: int = 1, mode: str = "torque",
-                 threads: int = 1, backend: str = "numba") -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        batch: int = 1,
+        mode: str = "torque",
+        threads: int = 1,
+        backend: str = "numba",
+    ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if mode not in MODES:
@@ -148,8 +154,9 @@ class BatchSim:
         self._ddq = np.zeros((batch, self.n))
         self._tau = np.zeros((batch, self.n))
         cfg = scene.config
-        self._limit = scene.arm.effort if mode == "torque" else np.full(
-            self.n, cfg.sim.max_position_change)
+        self._limit = (
+            scene.arm.effort if mode == "torque" else np.full(self.n, cfg.sim.max_position_change)
+        )
         self._fast = None
         if backend == "numba":
             from armrl.fastsim import PlanarStepper  # here: armrl.fastsim imports armrl.sim
@@ -209,8 +216,9 @@ class BatchSim:
         tau, ddq, effort = self._tau, self._ddq, arm.effort
         for _ in range(cfg.sim.substeps):
             if target is not None:
-                np.clip(cfg.pd.k1 * (target - self.q) - cfg.pd.k2 * self.dq, -effort, effort,
-                        out=tau)
+                np.clip(
+                    cfg.pd.k1 * (target - self.q) - cfg.pd.k2 * self.dq, -effort, effort, out=tau
+                )
             else:
                 tau[:] = action
             arm.aba_batch(self.q, self.dq, tau, ddq, self.threads)
@@ -229,8 +237,9 @@ class BatchSim:
                 if not alive.any():
                     break
         self.steps += 1
-        reached = alive & (np.linalg.norm(self.end_effector() - self.scene.goal, axis=1)
-                           <= cfg.goal.tolerance)
+        reached = alive & (
+            np.linalg.norm(self.end_effector() - self.scene.goal, axis=1) <= cfg.goal.tolerance
+        )
         event[reached] = GOAL
         terminated = event != NONE
         truncated = ~terminated & (self.steps >= cfg.sim.max_steps)
@@ -266,8 +275,9 @@ def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.nda
         out = np.concatenate([out, q[ok]])
         if len(out) >= count:
             return out[:count]
-    raise RuntimeError("could not find collision-free start configurations: "
-                       "do the obstacles fill the workspace?")
+    raise RuntimeError(
+        "could not find collision-free start configurations: do the obstacles fill the workspace?"
+    )
 
 
 class StartSampler:

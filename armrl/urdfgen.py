@@ -18,8 +18,9 @@ from collections.abc import Sequence
 import numpy as np
 import yourdfpy as yd
 
-_TURN_Y = np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0],
-                    [0.0, 0.0, 0.0, 1.0]])  # rotation about y by pi/2: cylinder z -> link x
+_TURN_Y = np.array(
+    [[0.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+)  # rotation about y by pi/2: cylinder z -> link x
 
 
 def _origin(x: float, rotate: bool = False) -> np.ndarray:
@@ -28,9 +29,15 @@ def _origin(x: float, rotate: bool = False) -> np.ndarray:
     return t
 
 
-def planar_arm(lengths: Sequence[float], masses: Sequence[float], radius: float = 0.03,
-               limits: Sequence[tuple[float, float]] | None = None, effort: float = 100.0,
-               velocity: float = 50.0, name: str = "planar_arm") -> yd.URDF:
+def planar_arm(
+    lengths: Sequence[float],
+    masses: Sequence[float],
+    radius: float = 0.03,
+    limits: Sequence[tuple[float, float]] | None = None,
+    effort: float = 100.0,
+    velocity: float = 50.0,
+    name: str = "planar_arm",
+) -> yd.URDF:
     """A planar serial arm as a :class:`yourdfpy.URDF`.
 
     Parameters
@@ -56,34 +63,60 @@ def planar_arm(lengths: Sequence[float], masses: Sequence[float], radius: float 
         raise ValueError("need one (lower, upper) pair with lower < upper per joint")
     grey = yd.Material(name="grey", color=yd.Color(rgba=np.array([0.5, 0.5, 0.5, 1.0])))
     orange = yd.Material(name="orange", color=yd.Color(rgba=np.array([1.0, 0.5, 0.0, 1.0])))
-    base = yd.Link(name="base", visuals=[yd.Visual(
-        name="base", geometry=yd.Geometry(cylinder=yd.Cylinder(radius=2 * radius,
-                                                               length=2 * radius)),
-        material=grey)])
+    base = yd.Link(
+        name="base",
+        visuals=[
+            yd.Visual(
+                name="base",
+                geometry=yd.Geometry(cylinder=yd.Cylinder(radius=2 * radius, length=2 * radius)),
+                material=grey,
+            )
+        ],
+    )
     links, joints = [base], []
     parent, offset = "base", 0.0
     for k, (length, mass) in enumerate(zip(lengths, masses, strict=True), start=1):
         axial = mass * radius**2 / 2
         across = mass * (3 * radius**2 + length**2) / 12
         cylinder = yd.Geometry(cylinder=yd.Cylinder(radius=radius, length=length))
-        links.append(yd.Link(
-            name=f"link{k}",
-            inertial=yd.Inertial(origin=_origin(length / 2), mass=mass,
-                                 inertia=np.diag([axial, across, across])),
-            visuals=[yd.Visual(name=f"link{k}", origin=_origin(length / 2, True),
-                               geometry=cylinder, material=orange)],
-            collisions=[yd.Collision(name=f"link{k}", origin=_origin(length / 2, True),
-                                     geometry=cylinder)]))
+        links.append(
+            yd.Link(
+                name=f"link{k}",
+                inertial=yd.Inertial(
+                    origin=_origin(length / 2), mass=mass, inertia=np.diag([axial, across, across])
+                ),
+                visuals=[
+                    yd.Visual(
+                        name=f"link{k}",
+                        origin=_origin(length / 2, True),
+                        geometry=cylinder,
+                        material=orange,
+                    )
+                ],
+                collisions=[
+                    yd.Collision(
+                        name=f"link{k}", origin=_origin(length / 2, True), geometry=cylinder
+                    )
+                ],
+            )
+        )
         lo, hi = limits[k - 1]
-        joints.append(yd.Joint(name=f"joint{k}", type="revolute", parent=parent,
-                               child=f"link{k}", origin=_origin(offset),
-                               axis=np.array([0.0, 0.0, 1.0]),
-                               limit=yd.Limit(effort=effort, velocity=velocity, lower=lo,
-                                              upper=hi)))
+        joints.append(
+            yd.Joint(
+                name=f"joint{k}",
+                type="revolute",
+                parent=parent,
+                child=f"link{k}",
+                origin=_origin(offset),
+                axis=np.array([0.0, 0.0, 1.0]),
+                limit=yd.Limit(effort=effort, velocity=velocity, lower=lo, upper=hi),
+            )
+        )
         parent, offset = f"link{k}", length
     links.append(yd.Link(name="tip"))
-    joints.append(yd.Joint(name="tip_joint", type="fixed", parent=parent, child="tip",
-                           origin=_origin(offset)))
+    joints.append(
+        yd.Joint(name="tip_joint", type="fixed", parent=parent, child="tip", origin=_origin(offset))
+    )
     robot = yd.Robot(name=name, links=links, joints=joints, materials=[grey, orange])
     return yd.URDF(robot=robot, build_scene_graph=False, load_meshes=False)
 

@@ -34,7 +34,7 @@ from armrl.cmac import CMACConfig
 
 LOWER = np.array([-1.0, -1.0])
 UPPER = np.array([1.0, 1.0])
-TINY = CMACConfig(tilings=2, angle_tiles=4, velocity_tiles=1, velocity_range=1.0)
+TINY = CMACConfig(tilings=2, angle_tiles=4, velocity_tiles=1, velocity_range=1.0, dtype="float64")
 T = TINY.tilings
 ACTIONS = (-1.0, 0.0, 1.0, 2.0)
 

@@ -205,15 +205,17 @@ def test_memory_bytes_are_the_arrays_per_lane():
     # section 3: AHC uses 5 CMACs (V, mu_1, sigma_1, mu_2, sigma_2), Q 22 (11 actions x 2 joints)
     assert ahc.weights.shape[1:] == (5, size)
     assert q.weights.shape[1:] == (2, size, 11)
-    assert ahc.weights[0].nbytes == 5 * size * 8
-    assert q.weights[0].nbytes == 22 * size * 8
+    assert ahc.weights.dtype == q.weights.dtype == np.float32  # the default precision
+    assert ahc.weights[0].nbytes == 5 * size * 4
+    assert q.weights[0].nbytes == 22 * size * 4
     # the queue of 5 states is a rounding error next to the weights
     assert ahc.memory_bytes - ahc.weights[0].nbytes < 1024
     assert q.memory_bytes - q.weights[0].nbytes < 1024
     # with the default CMACs: 8 tilings of 7*6*7*6 cells; Table 1 says 672K (AHC), 2048K (Q)
     assert size == 8 * 7 * 6 * 7 * 6
-    assert ahc.memory_bytes == 565_048  # 552 KiB
-    assert q.memory_bytes == 2_484_120  # 2426 KiB
+    assert ahc.memory_bytes == 282_808  # 276 KiB, Table 1: 672K
+    assert q.memory_bytes == 1_242_264  # 1213 KiB, Table 1: 2048K
+    assert ahc.memory_bytes < 672 * 1024 and q.memory_bytes < 2048 * 1024
 
 
 # -- SplitMix64 streams ----------------------------------------------------------------------------

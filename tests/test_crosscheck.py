@@ -259,6 +259,7 @@ def test_dynamics_copy_widens_limits_only(tmp_path: Path) -> None:
     np.testing.assert_array_equal(ours.effort, theirs.effort)
 
 
+@pytest.mark.filterwarnings("ignore:.*damping and friction are ignored")
 def test_pybullet_copy_has_no_damping_and_no_speed_clamp(tmp_path: Path) -> None:
     """One PyBullet step of a URDF with ``<dynamics damping>`` at 150 rad/s is armrl's
     semi-implicit Euler step without damping: the damping is off and the 100 rad/s clamp

@@ -246,7 +246,7 @@ def test_cli_train_and_evaluate(tmp_path, free_scene_file, capsys):
     assert all(r["trials"] == 8 and r["experiment"] == "ahc-pos" for r in rows)
 
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["memory_bytes"] == 565_048
+    assert summary["memory_bytes"] == 282_808
     assert summary["wall_seconds"] > 0 and summary["steps_per_second"] > 0
     assert summary["total_steps"] == sum(r["steps"] for r in rows)
     assert summary["config"]["agent"]["beta"] == 0.001

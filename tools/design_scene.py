@@ -89,7 +89,7 @@ def guided_steps(sim, starts, field, max_steps=100) -> np.ndarray:
         best = np.zeros((len(starts), 2))
         for k in range(len(starts)):
             a, b = ia[k], ib[k]
-            win = dist[max(a - 4, 0):a + 5, max(b - 4, 0):b + 5]
+            win = dist[max(a - 4, 0) : a + 5, max(b - 4, 0) : b + 5]
             wa, wb = np.unravel_index(np.argmin(win), win.shape)
             target = np.array([g1[max(a - 4, 0) + wa], g2[max(b - 4, 0) + wb]])
             best[k] = np.clip(target - sim.q[k], -0.4, 0.4) * 0.5
@@ -110,20 +110,30 @@ def main() -> None:
     rng = np.random.default_rng(0)
     starts = sample_starts(sim, rng, args.starts)
     ik = ik_two_link(scene)
-    print("IK solutions (rad):", np.round(ik, 3).tolist(), "free:",
-          (~sim.in_collision(ik)).tolist(), "end effector:", np.round(scene.arm.end_effector(ik), 4).tolist())
+    print(
+        "IK solutions (rad):",
+        np.round(ik, 3).tolist(),
+        "free:",
+        (~sim.in_collision(ik)).tolist(),
+        "end effector:",
+        np.round(scene.arm.end_effector(ik), 4).tolist(),
+    )
     c1 = straight_path_collides(sim, starts, ik[0])
     c2 = straight_path_collides(sim, starts, ik[1])
-    print(f"straight path collides: to IK1 {c1.mean():.1%}, to IK2 {c2.mean():.1%}, "
-          f"to both {(c1 & c2).mean():.1%} of {len(starts)} random free starts")
+    print(
+        f"straight path collides: to IK1 {c1.mean():.1%}, to IK2 {c2.mean():.1%}, "
+        f"to both {(c1 & c2).mean():.1%} of {len(starts)} random free starts"
+    )
     field = grid_planner(sim)
     k = min(200, len(starts))
     gsim = BatchSim(scene, batch=k, mode="position")
     steps = guided_steps(gsim, starts[:k], field)
     ok = steps <= 100
-    print(f"planner-guided PD: reached {ok.mean():.1%} of {k} starts, control steps "
-          f"median {np.median(steps[ok]):.0f}, mean {steps[ok].mean():.1f}, "
-          f"90th percentile {np.percentile(steps[ok], 90):.0f}")
+    print(
+        f"planner-guided PD: reached {ok.mean():.1%} of {k} starts, control steps "
+        f"median {np.median(steps[ok]):.0f}, mean {steps[ok].mean():.1f}, "
+        f"90th percentile {np.percentile(steps[ok], 90):.0f}"
+    )
 
 
 if __name__ == "__main__":
