@@ -86,6 +86,8 @@ class _Agent:
         self, config: AgentConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
     ) -> None:
         self.config = config
+        self.lower, self.upper = np.asarray(lower), np.asarray(upper)
+        self.seeds = np.asarray(seeds)
         self.n = len(lower)
         self.batch = len(seeds)
         self.coder = TileCoder.for_arm(lower, upper, config.cmac)
@@ -521,3 +523,12 @@ def make_agent(
     """The learner of ``config.kind`` for an arm with joint limits ``lower``/``upper``."""
     cls = AHCAgent if config.kind == "ahc" else QAgent
     return cls(config, lower, upper, seeds)
+
+
+def select_lanes(agent: AHCAgent | QAgent, lanes: np.ndarray) -> AHCAgent | QAgent:
+    """A new agent holding copies of ``agent``'s lanes ``lanes`` (indices may repeat), e.g.
+    lane 0's policy replicated once per start state."""
+    lanes = np.asarray(lanes, dtype=np.int64)
+    new = make_agent(agent.config, agent.lower, agent.upper, agent.seeds[lanes])
+    new.load_state({k: v[lanes] for k, v in agent.state().items()})
+    return new

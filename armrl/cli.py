@@ -152,6 +152,31 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from armrl.experiment import EXPERIMENTS
+    from armrl.reproduce import reproduce
+
+    out = Path(args.out)
+    print(f"armrl reproduce: budget {args.budget} -> {out}")
+    experiments = tuple(args.experiments.split(",")) if args.experiments else EXPERIMENTS
+    unknown = sorted(set(experiments) - set(EXPERIMENTS))
+    if unknown:
+        raise ConfigError(f"--experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}")
+    result = reproduce(
+        out,
+        budget=args.budget,
+        cycles=args.cycles,
+        seeds=args.seeds,
+        trials=args.trials,
+        scene_path=args.scene,
+        experiments=experiments,
+        table1=args.table1,
+    )
+    print((out / "table2.md").read_text())
+    print(f"wall time {result['wall_seconds']:.1f} s")
+    return 0
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from armrl.scene import load_scene
 
@@ -289,6 +314,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default runs/EXPERIMENT-TIMESTAMP)")
     p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("reproduce", help="the four experiments, Table 2 and Figures 2-4")
+    p.add_argument("--out", default="reproduction")
+    p.add_argument("--budget", choices=("quick", "paper"), default="quick")
+    p.add_argument("--cycles", type=int, help="exactly this many cycles per experiment")
+    p.add_argument("--seeds", type=int, help="learners per experiment (default 4)")
+    p.add_argument("--trials", type=int, default=5000, help="trials per cycle")
+    p.add_argument("--scene")
+    p.add_argument("--experiments", help="comma-separated subset, e.g. ahc-pos,ahc-tor")
+    p.add_argument(
+        "--table1",
+        action="store_true",
+        help="Table 1's parameters exactly (the ablation of armrl's deviations)",
+    )
+    p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("evaluate", help="run saved agents with and without exploration")
     p.add_argument("run")

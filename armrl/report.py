@@ -1,0 +1,308 @@
+"""Tables and figures of the reproduction: Table 2 and Figures 2 to 4 of the paper.
+
+Everything here reads what training produced (metric rows, learned agents) and
+draws or tabulates it; nothing trains.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle, Polygon  # noqa: E402
+
+from armrl.scene import Scene  # noqa: E402
+from armrl.sim import GOAL, BatchSim, sample_starts  # noqa: E402
+
+PAPER_TABLE2 = {  # final successes per 5000 trials, final average steps per trial
+    "ahc-pos": (4720, 17.99),
+    "ahc-tor": (4701, 12.72),
+    "q-pos": (4650, 16.56),
+    "q-tor": (4416, 15.41),
+}
+PAPER_MEMORY_K = {"ahc-pos": 672, "ahc-tor": 668, "q-pos": 2048, "q-tor": 2044}
+COLOURS = {"ahc-pos": "tab:blue", "ahc-tor": "tab:red", "q-pos": "tab:green", "q-tor": "tab:orange"}
+TABLE2_COLUMNS = (
+    "experiment",
+    "seeds",
+    "cycles",
+    "final_successes",
+    "final_successes_std",
+    "paper_successes",
+    "final_steps",
+    "final_steps_std",
+    "paper_steps",
+    "greedy_successes",
+    "greedy_steps",
+    "best_cycle",
+    "trials_to_best",
+    "memory_kib",
+    "paper_memory_k",
+)
+
+
+def per_cycle(rows: list[dict], key: str) -> np.ndarray:
+    """``(cycles, seeds)`` array of one metric from metric rows of one experiment."""
+    cycles = sorted({int(r["cycle"]) for r in rows})
+    seeds = sorted({int(r["seed"]) for r in rows})
+    out = np.full((len(cycles), len(seeds)), np.nan)
+    for r in rows:
+        out[cycles.index(int(r["cycle"])), seeds.index(int(r["seed"]))] = float(r[key])
+    return out
+
+
+def best_level(successes: np.ndarray, trials: int, share: float = 0.98) -> tuple[int, int]:
+    """The cycle (1-based) of the best seed-mean successes, and the trials per seed up to
+    the first cycle that came within ``share`` of it (the trials "needed to reach its best
+    level")."""
+    mean = successes.mean(axis=1)
+    best = int(np.argmax(mean))
+    first = int(np.argmax(mean >= share * mean[best]))
+    return best + 1, (first + 1) * trials
+
+
+def table2_rows(results: dict[str, dict]) -> list[dict]:
+    """One Table 2 row per experiment from ``{experiment: {"rows", "greedy", "memory",
+    "trials"}}``."""
+    out = []
+    for name, res in results.items():
+        succ = per_cycle(res["rows"], "successes")
+        steps = per_cycle(res["rows"], "mean_steps")
+        best_cycle, to_best = best_level(succ, res["trials"])
+        paper_s, paper_t = PAPER_TABLE2[name]
+        out.append(
+            {
+                "experiment": name,
+                "seeds": succ.shape[1],
+                "cycles": succ.shape[0],
+                "final_successes": succ[-1].mean(),
+                "final_successes_std": succ[-1].std(),
+                "paper_successes": paper_s,
+                "final_steps": steps[-1].mean(),
+                "final_steps_std": steps[-1].std(),
+                "paper_steps": paper_t,
+                "greedy_successes": float(np.mean(res["greedy"]["successes"])),
+                "greedy_steps": float(np.mean(res["greedy"]["mean_steps"])),
+                "best_cycle": best_cycle,
+                "trials_to_best": to_best,
+                "memory_kib": res["memory"] / 1024,
+                "paper_memory_k": PAPER_MEMORY_K[name],
+            }
+        )
+    return out
+
+
+def write_table2(out: Path, rows: list[dict], trials: int, greedy_trials: int) -> None:
+    """Write ``table2.csv`` and ``table2.md`` (``trials`` per cycle)."""
+    with open(out / "table2.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=TABLE2_COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: f"{v:.4g}" if isinstance(v, float) else v for k, v in row.items()})
+    lines = [
+        f"| experiment | final successes / {trials} (paper's / 5000) "
+        "| final steps / trial (paper) "
+        f"| greedy successes / {greedy_trials} | greedy steps / trial "
+        "| trials per seed to best level | memory KiB (paper) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['experiment'].upper()} | {r['final_successes']:.0f} ± "
+            f"{r['final_successes_std']:.0f} ({r['paper_successes']}) | "
+            f"{r['final_steps']:.2f} ± {r['final_steps_std']:.2f} ({r['paper_steps']}) | "
+            f"{r['greedy_successes']:.1f} | {r['greedy_steps']:.2f} | "
+            f"{r['trials_to_best']} (cycle {r['best_cycle']} of {r['cycles']}) | "
+            f"{r['memory_kib']:.0f} ({r['paper_memory_k']}K) |"
+        )
+    lines.append("")
+    lines.append(
+        f"Mean ± standard deviation over {rows[0]['seeds']} seeds, last cycle, counted "
+        "during learning with exploration, as in the paper; greedy: the learned "
+        "policy without exploration. Best level: the first cycle within 98 % of the "
+        "best cycle's mean successes."
+    )
+    (out / "table2.md").write_text("\n".join(lines) + "\n")
+
+
+def fig3_learning(out: Path, results: dict[str, dict]) -> None:
+    """Figure 3: (a) successes per cycle, (b) steps per cycle, the experiments together."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for name, res in results.items():
+        cycles = np.arange(1, len(per_cycle(res["rows"], "successes")) + 1)
+        for ax, key in zip(axes, ("successes", "steps"), strict=True):
+            values = per_cycle(res["rows"], key)
+            ax.plot(cycles, values.mean(axis=1), color=COLOURS[name], label=name.upper())
+            ax.fill_between(
+                cycles, values.min(axis=1), values.max(axis=1), color=COLOURS[name], alpha=0.2
+            )
+    axes[0].set(
+        xlabel="training cycle (5000 trials)",
+        ylabel="successes per cycle",
+        title="(a) performance improvement with training",
+    )
+    axes[1].set(
+        xlabel="training cycle (5000 trials)",
+        ylabel="steps per cycle",
+        title="(b) policy optimisation with training",
+    )
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig3_learning.png", dpi=120)
+    plt.close(fig)
+
+
+def rollouts(
+    scene: Scene, agent, control: str, starts: np.ndarray
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Greedy trajectories from ``starts``: per start the angles ``(steps + 1, n)``, and the
+    event codes ``(K,)`` that ended them.
+
+    ``agent`` must have one lane per start (see :func:`armrl.agents.select_lanes`).
+    """
+    sim = BatchSim(scene, len(starts), control)
+    sim.set_state(np.arange(len(starts)), starts)
+    paths = [[q.copy()] for q in sim.q]
+    alive = np.ones(len(starts), dtype=bool)
+    events = np.zeros(len(starts), dtype=int)
+    for _ in range(scene.config.sim.max_steps):
+        result = sim.step(agent.act(sim.observation(), greedy=True, active=alive))
+        for lane in np.flatnonzero(alive):
+            paths[lane].append(sim.q[lane].copy())
+        ended = alive & (result.terminated | result.truncated)
+        events[ended] = result.event[ended]
+        alive &= ~ended
+        if not alive.any():
+            break
+    return [np.array(p) for p in paths], events
+
+
+def draw_scene(ax, scene: Scene) -> None:
+    """Obstacles and the destination on a matplotlib axis."""
+    for o in scene.obstacles:
+        if o.kind == "circle":
+            ax.add_patch(Circle(o.center, o.radius, color="0.35"))
+        else:
+            c, s = np.cos(o.angle), np.sin(o.angle)
+            w, h = np.asarray(o.size) / 2
+            corners = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) @ np.array([[c, s], [-s, c]])
+            ax.add_patch(Polygon(corners + np.asarray(o.center), color="0.35"))
+    ax.add_patch(Circle(scene.goal, scene.config.goal.tolerance, color="gold", zorder=5))
+    _, outer = scene.arm.reach()
+    base = scene.arm.base_xy
+    ax.add_patch(Circle(base, outer, fill=False, ls=":", color="0.6"))
+    ax.set_xlim(base[0] - outer * 1.1, base[0] + outer * 1.1)
+    ax.set_ylim(base[1] - outer * 1.1, base[1] + outer * 1.1)
+    ax.set_aspect("equal")
+
+
+def fig2_trajectories(
+    out: Path, scene: Scene, runs: dict[str, tuple], starts: int = 5, seed: int = 7
+) -> None:
+    """Figure 2: learned trajectories from several starts, per experiment.
+
+    ``runs`` maps experiment names to ``(agent_with_one_lane_per_start, control)``.
+    """
+    probe = BatchSim(scene, 1)
+    q0 = sample_starts(probe, np.random.default_rng(seed), starts)
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 4.4), squeeze=False)
+    colours = plt.cm.viridis(np.linspace(0, 0.9, starts))
+    for ax, (name, (agent, control)) in zip(axes[0], runs.items(), strict=True):
+        draw_scene(ax, scene)
+        paths, events = rollouts(scene, agent, control, q0)
+        for path, event, colour in zip(paths, events, colours, strict=True):
+            segs = scene.arm.segments(path)  # (steps, m, 2, 2)
+            for k in range(0, len(path), max(1, len(path) // 6)):
+                for seg in segs[k]:
+                    ax.plot(seg[:, 0], seg[:, 1], color=colour, alpha=0.35, lw=2)
+            ee = scene.arm.end_effector(path)
+            ax.plot(ee[:, 0], ee[:, 1], color=colour, lw=1.5, ls="-" if event == GOAL else "--")
+            ax.plot(*ee[0], "o", color=colour, ms=4)
+        reached = int((events == GOAL).sum())
+        ax.set_title(f"{name.upper()}: {reached}/{starts} reach the goal")
+    fig.tight_layout()
+    fig.savefig(out / "fig2_trajectories.png", dpi=120)
+    plt.close(fig)
+
+
+def ik_solutions(scene: Scene) -> np.ndarray:
+    """Both inverse-kinematics solutions ``(2, 2)`` of a two-link arm's destination."""
+    arm = scene.arm
+    _, pos = arm.joint_frames(np.zeros(2))
+    l1 = np.linalg.norm(pos[1, :2] - pos[0, :2])
+    l2 = np.linalg.norm(arm.tip_local[:2])
+    x, y = scene.goal - arm.base_xy
+    c2 = np.clip((x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0, 1.0)
+    out = []
+    for sign in (1.0, -1.0):
+        t2 = sign * np.arccos(c2)
+        out.append([np.arctan2(y, x) - np.arctan2(l2 * np.sin(t2), l1 + l2 * np.cos(t2)), t2])
+    return np.array(out)
+
+
+def value_surface(scene: Scene, agent, lane: int = 0, res: int = 61) -> dict[str, np.ndarray]:
+    """The critic ``V(theta_1, theta_2)`` at zero joint velocities on a grid (Figure 4)."""
+    arm = scene.arm
+    t1 = np.linspace(arm.lower[0], arm.upper[0], res)
+    t2 = np.linspace(arm.lower[1], arm.upper[1], res)
+    g1, g2 = np.meshgrid(t1, t2, indexing="ij")
+    obs = np.zeros((res * res, 4))
+    obs[:, 0], obs[:, 2] = g1.ravel(), g2.ravel()
+    idx = agent.coder.indices(obs)
+    v = agent.weights[lane, 0][idx].astype(np.float64).sum(axis=1)
+    return {"theta1": t1, "theta2": t2, "V": v.reshape(res, res)}
+
+
+def peaks(v: np.ndarray, count: int = 2, radius: int = 5) -> np.ndarray:
+    """Grid indices ``(<= count, 2)`` of the highest peaks of a surface, highest first.
+
+    A peak is a cell no lower than any cell within ``radius`` cells of it (so the
+    small ridges the tilings leave on a hillside do not count); of a flat top only
+    its first cell is kept.
+    """
+    pad = np.pad(v, radius, constant_values=-np.inf)
+    around = np.full(v.shape, -np.inf)
+    for a in range(-radius, radius + 1):
+        for b in range(-radius, radius + 1):
+            if (a or b) and a * a + b * b <= radius * radius:
+                window = pad[
+                    radius + a : radius + a + v.shape[0], radius + b : radius + b + v.shape[1]
+                ]
+                around = np.maximum(around, window)
+    flat = np.flatnonzero(v >= around)
+    chosen: list[np.ndarray] = []
+    for cell in flat[np.argsort(v.ravel()[flat], kind="stable")[::-1]]:
+        ij = np.array(np.unravel_index(cell, v.shape))
+        if all(np.sum((ij - c) ** 2) > radius * radius for c in chosen):
+            chosen.append(ij)
+        if len(chosen) == count:
+            break
+    return np.array(chosen).reshape(-1, 2)
+
+
+def fig4_value_surface(out: Path, scene: Scene, surfaces: dict[str, dict]) -> None:
+    """Figure 4: the critic's surfaces with the two IK solutions marked (1) and (2)."""
+    ik = ik_solutions(scene)
+    fig = plt.figure(figsize=(6.2 * len(surfaces), 5))
+    for k, (name, surf) in enumerate(surfaces.items(), start=1):
+        ax = fig.add_subplot(1, len(surfaces), k, projection="3d")
+        g1, g2 = np.meshgrid(surf["theta1"], surf["theta2"], indexing="ij")
+        ax.plot_surface(g1, g2, surf["V"], cmap="viridis", linewidth=0, antialiased=True)
+        top = surf["V"].max()
+        for j, (a, b) in enumerate(ik, start=1):
+            ax.plot([a, a], [b, b], [surf["V"].min(), top], color="red", lw=2)
+            ax.text(a, b, top * 1.05, f"({j})", color="red")
+        ax.set(
+            xlabel="θ1 (rad)",
+            ylabel="θ2 (rad)",
+            zlabel="V",
+            title=f"{name.upper()}: V at θ̇1 = θ̇2 = 0",
+        )
+    fig.tight_layout()
+    fig.savefig(out / "fig4_value_surface.png", dpi=120)
+    plt.close(fig)

@@ -1,0 +1,177 @@
+"""``armrl reproduce``: the four experiments, Table 2 and Figures 2 to 4.
+
+Each experiment trains ``seeds`` independent learners as lanes of one batch,
+in cycles of 5000 trials, counting successes during learning (with
+exploration) as the paper does; then the learned policies are evaluated
+greedily.  Budgets:
+
+``quick``
+    4 cycles per experiment: a few minutes on a 2-core laptop.
+``paper``
+    Trains each experiment until it has reached its best level: at least 10
+    cycles, then until 6 cycles have passed without a better cycle (seed-mean
+    successes), at most 60.
+
+Outputs (in ``--out``): ``table2.md``, ``table2.csv``, ``fig2_trajectories.png``,
+``fig3_learning.png``, ``fig4_value_surface.png`` and ``value_surface_<exp>.npz``
+(two-link arms, AHC experiments), ``metrics.csv`` of all experiments, and each
+experiment's run directory under ``runs/`` (readable by ``armrl evaluate``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from armrl.agents import select_lanes
+from armrl.experiment import EXPERIMENTS, Trainer, evaluate, preset
+from armrl.report import (
+    fig2_trajectories,
+    fig3_learning,
+    fig4_value_surface,
+    table2_rows,
+    value_surface,
+    write_table2,
+)
+from armrl.runs import write_agents, write_config, write_metrics, write_summary
+from armrl.scene import load_scene
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How long each experiment trains."""
+
+    min_cycles: int
+    max_cycles: int
+    patience: int
+    seeds: int
+
+
+BUDGETS = {
+    "quick": Budget(min_cycles=4, max_cycles=4, patience=0, seeds=4),
+    "paper": Budget(min_cycles=10, max_cycles=60, patience=6, seeds=4),
+}
+
+
+def _done(successes: list[float], budget: Budget) -> bool:
+    cycle = len(successes)
+    if cycle >= budget.max_cycles:
+        return True
+    best = int(np.argmax(successes)) + 1
+    return cycle >= budget.min_cycles and cycle - best >= budget.patience
+
+
+def reproduce(
+    out: Path,
+    budget: str = "quick",
+    cycles: int | None = None,
+    seeds: int | None = None,
+    trials: int = 5000,
+    scene_path: str | None = None,
+    experiments: tuple[str, ...] = EXPERIMENTS,
+    greedy_trials: int = 1000,
+    table1: bool = False,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Run the reproduction and write its tables and figures into ``out``.
+
+    Parameters
+    ----------
+    out
+        Output directory (created).
+    budget
+        ``"quick"`` or ``"paper"`` (see the module docstring).
+    cycles
+        Train exactly this many cycles instead of the budget's rule.
+    seeds
+        Learners per experiment (default: the budget's).
+    trials
+        Trials per cycle (the paper's 5000).
+    scene_path
+        Scene file (default: the packaged ``scenes/paper.toml``).
+    experiments
+        Which of the four to run.
+    greedy_trials
+        Trials per seed of the greedy evaluation.
+    table1
+        Table 1's parameters exactly, without armrl's deviations (for ablations).
+    log
+        Receives one line per cycle.
+
+    Returns
+    -------
+    dict
+        ``{"results": ..., "table2": rows, "wall_seconds": ...}``.
+    """
+    rule = BUDGETS[budget]
+    if cycles is not None:
+        rule = Budget(min_cycles=cycles, max_cycles=cycles, patience=0, seeds=rule.seeds)
+    lanes = seeds or rule.seeds
+    out.mkdir(parents=True, exist_ok=True)
+    scene = load_scene(scene_path)
+    started = time.perf_counter()
+    results, trained = {}, {}
+    for name in experiments:
+        config = preset(
+            name,
+            table1=table1,
+            seeds=lanes,
+            trials=trials,
+            scene=str(Path(scene_path).resolve()) if scene_path else "",
+        )
+        trainer = Trainer(config, scene=scene)
+        run_dir = out / "runs" / name
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_config(run_dir, config)
+        t0 = time.perf_counter()
+        means: list[float] = []
+        while not means or not _done(means, rule):
+            rows = trainer.run_cycle()
+            means.append(float(np.mean([r["successes"] for r in rows])))
+            steps = np.mean([r["mean_steps"] for r in rows])
+            log(
+                f"{name:8s} cycle {trainer.cycle:3d}  successes {means[-1]:7.1f}/{trials}  "
+                f"steps/trial {steps:6.2f}  ({time.perf_counter() - started:6.1f} s)"
+            )
+        write_metrics(run_dir, trainer.rows)
+        write_agents(run_dir, trainer)
+        write_summary(run_dir, trainer, time.perf_counter() - t0)
+        greedy = evaluate(scene, trainer.agent, config.control, greedy_trials, greedy=True)
+        results[name] = {
+            "rows": trainer.rows,
+            "greedy": greedy,
+            "trials": trials,
+            "memory": trainer.agent.memory_bytes,
+        }
+        trained[name] = (trainer.agent, config.control)
+    rows = table2_rows(results)
+    write_table2(out, rows, trials, greedy_trials)
+    write_metrics(out, [row for res in results.values() for row in res["rows"]])
+    fig3_learning(out, results)
+    starts = 5
+    fig2_trajectories(
+        out,
+        scene,
+        {
+            name: (select_lanes(agent, np.zeros(starts, int)), control)
+            for name, (agent, control) in trained.items()
+        },
+        starts,
+    )
+    if scene.arm.n_joints == 2:
+        surfaces = {}
+        for name, (agent, _) in trained.items():
+            if agent.kind == "ahc":
+                surfaces[name] = value_surface(scene, agent)
+                np.savez(out / f"value_surface_{name}.npz", **surfaces[name])
+        if surfaces:
+            fig4_value_surface(out, scene, surfaces)
+    else:
+        log("Figure 4 (V over theta_1, theta_2) applies to two-link arms only: skipped")
+    wall = time.perf_counter() - started
+    log(f"reproduction done in {wall:.1f} s; wrote {out}")
+    return {"results": results, "table2": rows, "wall_seconds": wall}

@@ -1,0 +1,89 @@
+"""The reproduction: the value surface solves the inverse kinematics, and ``armrl reproduce``
+writes every output.
+
+The paper (section 4): the evaluation function has two peaks, one at each solution of
+the inverse kinematics of the destination, "the inverse kinematics problem for
+multi-linked manipulators is automatically solved".  A short but real AHC run must show
+that on the default scene.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from armrl.cli import main
+from armrl.experiment import Trainer, preset
+from armrl.report import TABLE2_COLUMNS, ik_solutions, peaks, value_surface
+
+
+def test_peaks_finds_separate_hills_not_ridges():
+    t = np.linspace(-3, 3, 61)
+    g1, g2 = np.meshgrid(t, t, indexing="ij")
+    v = np.exp(-((g1 - 1) ** 2 + (g2 + 1) ** 2)) + 0.8 * np.exp(-((g1 + 1.5) ** 2 + (g2 - 2) ** 2))
+    v += 0.01 * np.sin(40 * g1)  # small ridges on the hillsides
+    found = peaks(v, 2)
+    np.testing.assert_allclose(t[found[0]], [1, -1], atol=0.11)
+    np.testing.assert_allclose(t[found[1]], [-1.5, 2], atol=0.11)
+
+
+@pytest.mark.slow
+def test_value_surface_peaks_at_the_two_inverse_kinematics_solutions():
+    trainer = Trainer(preset("ahc-pos", seeds=1, seed=3, trials=5000))
+    for _ in range(3):
+        rows = trainer.run_cycle()
+    assert rows[0]["successes"] > 4000  # it has learned the task
+    surf = value_surface(trainer.scene, trainer.agent)
+    top = peaks(surf["V"], 2)
+    found = np.stack([surf["theta1"][top[:, 0]], surf["theta2"][top[:, 1]]], axis=1)
+    ik = ik_solutions(trainer.scene)
+    dist = np.linalg.norm(found[:, None, :] - ik[None, :, :], axis=2)  # (peak, solution)
+    # the two highest peaks sit on different solutions, each within 0.45 rad of it
+    assert {int(np.argmin(dist[0])), int(np.argmin(dist[1]))} == {0, 1}
+    assert dist.min(axis=1).max() < 0.45, (found, ik)
+
+
+def test_reproduce_end_to_end_on_a_tiny_budget(tmp_path, capsys):
+    out = tmp_path / "repro"
+    code = main(["reproduce", "--out", str(out), "--cycles", "2", "--trials", "60", "--seeds", "2"])
+    assert code == 0
+    for name in (
+        "table2.md",
+        "table2.csv",
+        "fig2_trajectories.png",
+        "fig3_learning.png",
+        "fig4_value_surface.png",
+        "metrics.csv",
+        "value_surface_ahc-pos.npz",
+        "value_surface_ahc-tor.npz",
+    ):
+        assert (out / name).stat().st_size > 0, name
+    for png in out.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with open(out / "table2.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert tuple(rows[0]) == TABLE2_COLUMNS
+    assert [r["experiment"] for r in rows] == ["ahc-pos", "ahc-tor", "q-pos", "q-tor"]
+    for r in rows:
+        assert r["seeds"] == "2" and r["cycles"] == "2"
+        assert 0 <= float(r["final_successes"]) <= 60
+        assert float(r["memory_kib"]) < float(r["paper_memory_k"])
+    md = (out / "table2.md").read_text()
+    for paper in ("4720", "17.99", "4701", "12.72", "4650", "16.56", "4416", "15.41"):
+        assert paper in md
+    with np.load(out / "value_surface_ahc-tor.npz", allow_pickle=False) as surf:
+        assert set(surf.files) == {"theta1", "theta2", "V"}
+        assert surf["V"].shape == (surf["theta1"].size, surf["theta2"].size)
+        assert np.isfinite(surf["V"]).all()
+    for name in ("ahc-pos", "ahc-tor", "q-pos", "q-tor"):
+        assert (out / "runs" / name / "agents.npz").exists()
+    assert main(["evaluate", str(out / "runs" / "q-tor"), "--trials", "5"]) == 0
+    assert "wall time" in capsys.readouterr().out
+
+
+def test_reproduce_rejects_unknown_experiments(tmp_path, capsys):
+    code = main(["reproduce", "--out", str(tmp_path), "--experiments", "ahc-pos,nope"])
+    assert code == 2
+    assert "--experiments" in capsys.readouterr().err
