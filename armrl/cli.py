@@ -7,9 +7,12 @@ Commands
 ``armrl demo [--scene FILE] [--control torque|position] [--steps N]``
     Run a random policy in the environment and print what happened.
 ``armrl train EXPERIMENT [options]``
-    Train one of ``ahc-pos``, ``ahc-tor``, ``q-pos``, ``q-tor`` (Table 1).
+    Train one of ``ahc-pos``, ``ahc-tor``, ``q-pos``, ``q-tor`` (Table 1); ``--view``
+    streams lane 0 to a meshcat page in the browser.
 ``armrl evaluate RUN_DIR [--trials N]``
     Run saved agents with and without exploration.
+``armrl view RUN_DIR [--trials K] [--html FILE] [--seed S]``
+    Replay lane 0's greedy policy in the browser (meshcat), or write it as a static page.
 ``armrl crosscheck [--urdf FILE | --scene FILE] [--trajectories K] [--seconds T] [--json]``
     Cross-check the dynamics and collision checks against PyBullet (and MuJoCo).
 """
@@ -109,9 +112,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         f"armrl train {config.experiment}: {config.seeds} seed(s) x {config.cycles} cycle(s) "
         f"x {config.trials} trials -> {out}"
     )
+    view = None
+    if args.view:
+        from armrl.viewer import train_view
+
+        view = train_view(trainer, host=args.view_host)
     started = time.perf_counter()
     for _ in range(config.cycles):
-        rows = trainer.run_cycle(_progress(trainer, started))
+        on_step = _progress(trainer, started)
+        rows = trainer.run_cycle(on_step if view is None else view.callback(on_step))
         wall = time.perf_counter() - started
         mean = {k: np.mean([r[k] for r in rows]) for k in rows[0] if k != "experiment"}
         if sys.stderr.isatty():
@@ -125,11 +134,43 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
         write_metrics(out, trainer.rows)
         write_agents(out, trainer)
+    if view is not None:
+        view.close()
     summary = write_summary(out, trainer, time.perf_counter() - started)
     print(
         f"done in {summary['wall_seconds']:.1f} s, {summary['steps_per_second']:.0f} steps/s, "
         f"memory {summary['memory_bytes'] / 1024:.0f} KiB per agent; wrote {out}"
     )
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from armrl.runs import load_run
+    from armrl.viewer import Viewer, ViewerError, record_trials
+
+    config, scene, agent = load_run(Path(args.run))
+    trials = record_trials(scene, agent, config.control, args.trials, seed=args.seed)
+    events = {}
+    for trial in trials:
+        events[trial.event] = events.get(trial.event, 0) + 1
+    print(f"{config.experiment}: lane 0, greedy, {len(trials)} trial(s): {events}")
+    try:
+        with Viewer(scene, host=args.host, port=args.port) as viewer:
+            viewer.animate(trials)
+            if args.html:
+                print(f"wrote {viewer.write_html(args.html)}")
+                return 0
+            print(f"viewer: {viewer.url}  (Ctrl-C to stop)", flush=True)
+            if args.open:
+                viewer.open()
+            try:
+                while viewer.alive():
+                    time.sleep(0.25)
+            except KeyboardInterrupt:
+                print("stopped", file=sys.stderr)
+    except ViewerError as exc:
+        print(f"armrl view: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -174,6 +215,26 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     )
     print((out / "table2.md").read_text())
     print(f"wall time {result['wall_seconds']:.1f} s")
+    return 0
+
+
+def cmd_urdf_make(args: argparse.Namespace) -> int:
+    from armrl.robot import load_arm
+    from armrl.urdfgen import write_planar_arm
+
+    n = args.links
+    lengths = args.lengths or [1.0 / n] * n
+    masses = args.masses or [0.5] * n
+    if len(lengths) != n or len(masses) != n:
+        raise ConfigError(f"--lengths and --masses need {n} values each (--links {n})")
+    try:
+        write_planar_arm(
+            args.output, lengths, masses, radius=args.radius, effort=args.effort, name=args.name
+        )
+    except ValueError as exc:
+        raise ConfigError(f"armrl urdf make: {exc}") from None
+    arm = load_arm(args.output)  # what we write must load
+    print(f"wrote {args.output}: {arm.n_joints} links, reach {arm.reach()[1]:.3f} m")
     return 0
 
 
@@ -283,6 +344,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--urdf")
     p.set_defaults(func=cmd_info)
 
+    p = sub.add_parser("urdf", help="write planar-arm URDFs")
+    urdf_sub = p.add_subparsers(dest="urdf_command", required=True, metavar="SUBCOMMAND")
+    m = urdf_sub.add_parser("make", help="write an n-link planar arm (slender-rod inertias)")
+    m.add_argument("--links", type=int, required=True)
+    m.add_argument("--lengths", type=float, nargs="+", help="metres per link (default 1/n)")
+    m.add_argument("--masses", type=float, nargs="+", help="kg per link (default 0.5)")
+    m.add_argument("--radius", type=float, default=0.03, help="link cylinder radius (m)")
+    m.add_argument("--effort", type=float, default=100.0, help="joint effort limit (Nm)")
+    m.add_argument("--name", default="planar_arm")
+    m.add_argument("-o", "--output", required=True)
+    m.set_defaults(func=cmd_urdf_make)
+
     p = sub.add_parser("demo", help="run a random policy in the environment")
     p.add_argument("--scene")
     p.add_argument("--control", choices=("torque", "position"), default="torque")
@@ -313,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="run directory (default runs/EXPERIMENT-TIMESTAMP)")
     p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
+    p.add_argument("--view", action="store_true", help="watch lane 0 learn in the browser")
+    p.add_argument("--view-host", default="127.0.0.1", help="address the viewer listens on")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("reproduce", help="the four experiments, Table 2 and Figures 2-4")
@@ -329,6 +404,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="Table 1's parameters exactly (the ablation of armrl's deviations)",
     )
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("view", help="replay a saved run's greedy policy in the browser")
+    p.add_argument("run")
+    p.add_argument("--trials", type=_positive(int), default=5, metavar="K", help="default 5")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    p.add_argument("--html", metavar="FILE", help="write a self-contained page and exit")
+    p.add_argument("--host", default="127.0.0.1", help="address the viewer listens on")
+    p.add_argument("--port", type=int, help="web server port (default: first free from 7000)")
+    p.add_argument("--open", action="store_true", help="open the page in a web browser")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("evaluate", help="run saved agents with and without exploration")
     p.add_argument("run")

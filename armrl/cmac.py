@@ -36,6 +36,9 @@ class CMACConfig:
     angle_tiles: int = field(6, ge=1, le=64, doc="cells per joint-angle dimension per tiling")
     velocity_tiles: int = field(5, ge=1, le=64, doc="cells per joint-velocity dimension")
     velocity_range: float = field(8.0, gt=0.0, doc="velocities covered: +-velocity_range (rad/s)")
+    max_cells: int = field(
+        8192, ge=16, doc="a tiling with more cells is hashed into this many (arms of 3+ links)"
+    )
     dtype: str = field(
         "float32",
         choices=("float32", "float64"),
@@ -54,15 +57,23 @@ class TileCoder:
         Cells per dimension per tiling, ``(d,)``.
     tilings
         Number of tilings ``T``.
+    max_cells
+        A tiling with more cells than this is hashed into ``max_cells`` weights
+        (Albus's hashing: distant cells may share a weight).  Dense otherwise.
 
     Attributes
     ----------
     size
-        Number of weights of one CMAC: ``T * prod(tiles + 1)``.
+        Number of weights of one CMAC: ``T * prod(tiles + 1)``, or ``T * max_cells`` hashed.
     """
 
     def __init__(
-        self, lower: np.ndarray, upper: np.ndarray, tiles: np.ndarray, tilings: int
+        self,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        tiles: np.ndarray,
+        tilings: int,
+        max_cells: int | None = None,
     ) -> None:
         self.lower = np.asarray(lower, dtype=np.float64)
         self.upper = np.asarray(upper, dtype=np.float64)
@@ -73,7 +84,9 @@ class TileCoder:
         self.inv_width = self.tiles / (self.upper - self.lower)
         cells = self.tiles + 1
         self.strides = np.concatenate([np.cumprod(cells[::-1])[::-1][1:], [1]]).astype(np.int64)
-        self.per_tiling = int(np.prod(cells))
+        self.cells = int(np.prod(cells))
+        self.hashed = max_cells is not None and self.cells > max_cells
+        self.per_tiling = int(max_cells) if self.hashed else self.cells
         self.size = self.tilings * self.per_tiling
         disp = 2 * np.arange(self.dim) + 1
         self.offsets = (
@@ -88,7 +101,7 @@ class TileCoder:
         lo = np.stack([lower, np.full(n, -v)], axis=1).ravel()
         hi = np.stack([upper, np.full(n, v)], axis=1).ravel()
         tiles = np.tile([config.angle_tiles, config.velocity_tiles], n)
-        return cls(lo, hi, tiles, config.tilings)
+        return cls(lo, hi, tiles, config.tilings, config.max_cells)
 
     def indices(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Active cell of every tiling for a batch of states.
@@ -118,25 +131,33 @@ class TileCoder:
             self.offsets,
             self.strides,
             self.per_tiling,
+            self.hashed,
             out,
         )
         return out
 
 
 @nb.njit(cache=True)
-def tile_indices(x, lower, inv_width, tiles, offsets, strides, per_tiling, out):  # pragma: no cover
+def tile_indices(
+    x, lower, inv_width, tiles, offsets, strides, per_tiling, hashed, out
+):  # pragma: no cover
     """Numba kernel behind :meth:`TileCoder.indices`."""
     for b in range(x.shape[0]):
         for t in range(offsets.shape[0]):
-            idx = t * per_tiling
+            cell = 0
             for k in range(x.shape[1]):
                 c = int(np.floor((x[b, k] - lower[k]) * inv_width[k] + offsets[t, k]))
                 if c < 0:
                     c = 0
                 elif c > tiles[k]:
                     c = tiles[k]
-                idx += c * strides[k]
-            out[b, t] = idx
+                cell += c * strides[k]
+            if hashed:  # SplitMix64's finaliser of (cell, tiling), reduced to the table
+                z = np.uint64(cell) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(t + 1)
+                z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+                z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+                cell = int((z ^ (z >> np.uint64(31))) % np.uint64(per_tiling))
+            out[b, t] = t * per_tiling + cell
 
 
 @nb.njit(cache=True)

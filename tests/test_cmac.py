@@ -301,3 +301,21 @@ def test_lanes_independent():
                 assert abs(np.corrcoef(x, y)[0, 1]) < 5 / np.sqrt(n), (a, b, lag)
     # and no lane's stream is a shifted copy of another's
     assert not set(u[0].tolist()) & set(u[1:].ravel().tolist())
+
+
+def test_three_link_coder_is_hashed_and_keeps_the_tiling_blocks():
+    """6-D states (three joints) are hashed into max_cells weights per tiling."""
+    cfg = CMACConfig(max_cells=4096)
+    lo, hi = np.full(3, -2.6), np.full(3, 2.6)
+    coder = TileCoder.for_arm(lo, hi, cfg)
+    assert coder.hashed and coder.cells == 7 * 6 * 7 * 6 * 7 * 6
+    assert coder.size == cfg.tilings * 4096
+    x = np.random.default_rng(0).uniform(-2.5, 2.5, (500, 6))
+    idx = coder.indices(x)
+    np.testing.assert_array_equal(idx // 4096, np.broadcast_to(np.arange(cfg.tilings), idx.shape))
+    np.testing.assert_array_equal(idx, TileCoder.for_arm(lo, hi, cfg).indices(x))
+    near = coder.indices(x + 1e-4)
+    assert (idx == near).mean() > 0.99  # a tiny move keeps (almost) every cell
+    # hashing spreads the cells over the table: few distinct cells end up sharing a weight
+    dense = TileCoder.for_arm(lo, hi, CMACConfig(max_cells=10**6)).indices(x)
+    assert len(np.unique(idx)) > 0.9 * len(np.unique(dense))
