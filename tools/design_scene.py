@@ -100,6 +100,32 @@ def guided_steps(sim, starts, field, max_steps=100) -> np.ndarray:
     return steps
 
 
+def sampled_goal_configurations(sim, rng, samples: int = 400_000, within: float = 0.03):
+    """Collision-free configurations with the end effector within ``within`` m of the goal
+    (for arms of any number of links, where the solutions form a family)."""
+    arm = sim.arm
+    q = rng.uniform(arm.lower, arm.upper, (samples, arm.n_joints))
+    near = np.linalg.norm(arm.end_effector(q) - sim.scene.goal, axis=1) < within
+    q = q[near]
+    return q[~sim.in_collision(q)]
+
+
+def n_link_report(sim, rng, starts: np.ndarray, per_start: int = 60) -> None:
+    """Blocked straight paths from each start to ``per_start`` sampled goal configurations."""
+    goals = sampled_goal_configurations(sim, rng)
+    all_blocked, share = [], []
+    for q0 in starts:
+        chosen = goals[rng.choice(len(goals), per_start)]
+        hit = np.array([straight_path_collides(sim, q0[None], g, 40)[0] for g in chosen])
+        all_blocked.append(hit.all())
+        share.append(hit.mean())
+    print(
+        f"{len(goals)} collision-free goal configurations sampled; from "
+        f"{np.mean(all_blocked):.1%} of {len(starts)} starts the straight paths to all "
+        f"{per_start} sampled ones collide; {np.mean(share):.1%} of such paths collide"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("scene", nargs="?")
@@ -109,6 +135,9 @@ def main() -> None:
     sim = BatchSim(scene, batch=1)
     rng = np.random.default_rng(0)
     starts = sample_starts(sim, rng, args.starts)
+    if scene.arm.n_joints != 2:
+        n_link_report(sim, rng, starts[:300])
+        return
     ik = ik_two_link(scene)
     print(
         "IK solutions (rad):",
