@@ -61,3 +61,28 @@ def test_train_ahc_tor_learns_on_the_three_link_scene(tmp_path):
     # successes grow markedly over the first cycle's, and trials last longer in every seed
     assert succ[-1].mean() > 1.3 * succ[0].mean(), succ
     assert (steps[-1] > 1.2 * steps[0]).all(), steps
+
+
+def test_reproduce_and_evaluate_on_three_links(tmp_path, capsys):
+    out = tmp_path / "repro"
+    argv = [
+        "reproduce",
+        "--scene",
+        str(SCENE),
+        "--cycles",
+        "1",
+        "--trials",
+        "30",
+        "--seeds",
+        "1",
+        "--experiments",
+        "ahc-tor,q-pos",
+        "--out",
+        str(out),
+    ]
+    assert main(argv) == 0
+    assert "two-link arms only" in capsys.readouterr().out  # Figure 4 does not apply
+    for name in ("table2.md", "table2.csv", "fig2_trajectories.png", "fig3_learning.png"):
+        assert (out / name).stat().st_size > 0
+    assert not (out / "fig4_value_surface.png").exists()
+    assert main(["evaluate", str(out / "runs" / "q-pos"), "--trials", "5"]) == 0
