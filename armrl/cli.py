@@ -20,7 +20,9 @@ Commands
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shutil
+import signal
 import sys
 import time
 import tomllib
@@ -28,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from armrl.errors import ConfigError, SceneError, URDFError
+from armrl.errors import ConfigError, SceneError, TrainingError, URDFError
 
 
 def _override(table: dict, assignment: str) -> None:
@@ -92,50 +94,96 @@ def _progress(trainer, started: float):
     return on_step
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from armrl.experiment import Trainer, default_out
-    from armrl.runs import write_agents, write_config, write_metrics, write_summary
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, turned into an exception so that training stops between two steps."""
 
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated()
+
+
+def _start_run(args: argparse.Namespace):
+    """The trainer and run directory of ``armrl train``: new, or resumed from a checkpoint."""
+    from armrl.checkpoint import restore_checkpoint
+    from armrl.experiment import Trainer, default_out
+    from armrl.runs import read_config, write_config
+
+    if args.resume:
+        out = Path(args.resume)
+        config = read_config(out)
+        if args.cycles is not None:  # train on past the planned number of cycles
+            config = dataclasses.replace(config, cycles=args.cycles)
+        trainer = Trainer(config)
+        restore_checkpoint(out, trainer)
+        write_config(out, config)
+        print(f"armrl train: resuming {out} after cycle {trainer.cycle} of {config.cycles}")
+        return trainer, out
+    if args.experiment is None:
+        raise ConfigError("armrl train: name an EXPERIMENT, or --resume a run directory")
     config = _train_config(args)
     out = Path(args.out) if args.out else default_out(config.experiment)
     if (out / "config.toml").exists() and not args.force:
-        print(
-            f"armrl train: {out} already holds a run; use --force to overwrite it", file=sys.stderr
+        raise ConfigError(
+            f"{out} already holds a run; use --resume to continue it or --force to overwrite it"
         )
-        return 2
+    trainer = Trainer(config)
     if args.force and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    trainer = Trainer(config)
     write_config(out, config)
     print(
         f"armrl train {config.experiment}: {config.seeds} seed(s) x {config.cycles} cycle(s) "
         f"x {config.trials} trials -> {out}"
     )
-    view = None
-    if args.view:
-        from armrl.viewer import train_view
+    return trainer, out
 
-        view = train_view(trainer, host=args.view_host)
-    started = time.perf_counter()
-    for _ in range(config.cycles):
-        on_step = _progress(trainer, started)
-        rows = trainer.run_cycle(on_step if view is None else view.callback(on_step))
-        wall = time.perf_counter() - started
-        mean = {k: np.mean([r[k] for r in rows]) for k in rows[0] if k != "experiment"}
-        if sys.stderr.isatty():
-            sys.stderr.write("\r" + " " * 90 + "\r")
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from armrl.checkpoint import check_finite, write_checkpoint
+    from armrl.runs import write_agents, write_metrics, write_summary
+
+    trainer, out = _start_run(args)
+    config = trainer.config
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    view = None
+    try:
+        if args.view:
+            from armrl.viewer import train_view
+
+            view = train_view(trainer, host=args.view_host)
+        started = time.perf_counter()
+        steps_before = trainer.total_steps
+        while trainer.cycle < config.cycles:
+            on_step = _progress(trainer, started)
+            rows = trainer.run_cycle(on_step if view is None else view.callback(on_step))
+            check_finite(trainer, out)
+            write_checkpoint(out, trainer)
+            write_metrics(out, trainer.rows)
+            write_agents(out, trainer)
+            rate = (trainer.total_steps - steps_before) / (time.perf_counter() - started)
+            mean = {k: np.mean([r[k] for r in rows]) for k in rows[0] if k != "experiment"}
+            if sys.stderr.isatty():
+                sys.stderr.write("\r" + " " * 90 + "\r")
+            print(
+                f"cycle {trainer.cycle:4d}  successes {mean['successes']:8.1f}/{config.trials}  "
+                f"steps/trial {mean['mean_steps']:6.2f}  collisions {mean['collisions']:7.1f}  "
+                f"limits {mean['joint_limits']:7.1f}  V(start) {mean['v_start']:+.3f}  "
+                f"{rate:9.0f} steps/s",
+                flush=True,
+            )
+    except KeyboardInterrupt as exc:
+        name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
         print(
-            f"cycle {trainer.cycle:4d}  successes {mean['successes']:8.1f}/{config.trials}  "
-            f"steps/trial {mean['mean_steps']:6.2f}  collisions {mean['collisions']:7.1f}  "
-            f"limits {mean['joint_limits']:7.1f}  V(start) {mean['v_start']:+.3f}  "
-            f"{trainer.total_steps / wall:9.0f} steps/s",
-            flush=True,
+            f"\narmrl train: stopped by {name} during cycle {trainer.cycle + 1}; the "
+            f"checkpoint after cycle {trainer.cycle} is kept. Resume with:\n"
+            f"  armrl train --resume {out}",
+            file=sys.stderr,
         )
-        write_metrics(out, trainer.rows)
-        write_agents(out, trainer)
-    if view is not None:
-        view.close()
+        return 143 if name == "SIGTERM" else 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if view is not None:
+            view.close()
     summary = write_summary(out, trainer, time.perf_counter() - started)
     print(
         f"done in {summary['wall_seconds']:.1f} s, {summary['steps_per_second']:.0f} steps/s, "
@@ -364,7 +412,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("train", help="train one of the four experiments")
-    p.add_argument("experiment", choices=EXPERIMENTS)
+    p.add_argument("experiment", choices=EXPERIMENTS, nargs="?")
+    p.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        help="continue a run from its last checkpoint (its own config.toml)",
+    )
     p.add_argument("--cycles", type=int)
     p.add_argument("--trials", type=int, help="trials per cycle (default 5000)")
     p.add_argument("--seeds", type=int, help="independent learners, trained as lanes")
@@ -522,6 +575,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, SceneError, URDFError) as exc:
         print(f"armrl {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except TrainingError as exc:
+        print(f"armrl {args.command}: error: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print(f"armrl {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -13,3 +13,7 @@ class SceneError(ValueError):
 
 class ConfigError(ValueError):
     """A configuration value that is missing, unknown or out of range; the message names the key."""
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on, e.g. the learners' weights are no longer finite."""

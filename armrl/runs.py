@@ -55,14 +55,18 @@ def read_config(run: Path) -> TrainConfig:
 
 
 def write_metrics(out: Path, rows: list[dict]) -> None:
-    """Write ``metrics.csv``."""
-    with open(out / "metrics.csv", "w", newline="") as fh:
+    """Write ``metrics.csv`` atomically (temporary file, flushed, renamed)."""
+    tmp = out / "metrics.csv.tmp"
+    with open(tmp, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS)
         writer.writeheader()
         for row in rows:
             writer.writerow(
                 {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
             )
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, out / "metrics.csv")
 
 
 def read_metrics(run: Path) -> list[dict]:
