@@ -24,7 +24,9 @@ from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
 from armrl.sim import BatchSim, sample_starts
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-from design_scene import ik_two_link, straight_path_collides  # noqa: E402
+from design_scene import straight_path_collides  # noqa: E402
+
+from armrl.report import ik_solutions as ik_two_link  # noqa: E402
 
 URDF = data_path("urdf", "two_link.urdf")
 

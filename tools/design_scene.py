@@ -16,24 +16,9 @@ import heapq
 
 import numpy as np
 
+from armrl.report import ik_solutions
 from armrl.scene import load_scene
 from armrl.sim import BatchSim, sample_starts
-
-
-def ik_two_link(scene) -> np.ndarray:
-    """Both inverse-kinematics solutions ``(2, 2)`` of a two-link arm's destination."""
-    arm = scene.arm
-    _, pos = arm.joint_frames(np.zeros(2))
-    l1 = np.linalg.norm(pos[1, :2] - pos[0, :2])
-    l2 = np.linalg.norm(arm.tip_local[:2])
-    x, y = scene.goal - arm.base_xy
-    c2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)
-    out = []
-    for s in (1.0, -1.0):
-        t2 = s * np.arccos(np.clip(c2, -1, 1))
-        t1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(t2), l1 + l2 * np.cos(t2))
-        out.append([t1, t2])
-    return np.array(out)
 
 
 def straight_path_collides(sim, q0: np.ndarray, q1: np.ndarray, samples: int = 60) -> np.ndarray:
@@ -138,7 +123,7 @@ def main() -> None:
     if scene.arm.n_joints != 2:
         n_link_report(sim, rng, starts[:300])
         return
-    ik = ik_two_link(scene)
+    ik = ik_solutions(scene)
     print(
         "IK solutions (rad):",
         np.round(ik, 3).tolist(),
