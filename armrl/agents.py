@@ -225,6 +225,31 @@ class AHCAgent(_Agent):
         )
         return eps
 
+    def kernel_args(self) -> tuple:
+        """The learners' arrays and constants as :func:`armrl.fastloop.ahc_steps` takes them:
+        ``(weights, idx, idx_next, v, a, mu, sigma, side, rng, queue idx, queue extra,
+        queue length, sigma floor, sigma cap, alpha, beta, gamma, lambda)``, the arrays
+        shared, not copied."""
+        q, cfg = self.queue, self.config
+        return (
+            self.weights,
+            self._idx,
+            self._idx_next,
+            self._v,
+            self._a,
+            self._mu,
+            self._sigma,
+            self._side,
+            self.rng,
+            q.idx,
+            q.extra,
+            q.length,
+            *cfg.sigma_bounds,
+            *self.step_sizes,
+            cfg.gamma,
+            cfg.lam,
+        )
+
     def value(self, obs: np.ndarray) -> np.ndarray:
         """The critic ``V(x)`` for states ``(B, d)`` of each lane's own CMAC."""
         idx = self.coder.indices(obs)
@@ -233,28 +258,98 @@ class AHCAgent(_Agent):
         return out[:, 0]
 
 
+@nb.njit(cache=True, inline="always")
+def ahc_act_lane(w, idx, lo, hi, greedy, rng, v, a, mu, sigma, side, b):  # pragma: no cover
+    """Critic value, Gaussian parameters and sampled action of lane ``b``."""
+    n = a.shape[1]
+    s = 0.0
+    for t in range(idx.shape[1]):
+        s += w[b, 0, idx[b, t]]
+    v[b] = s
+    for j in range(n):
+        m = 0.0
+        sg = 0.0
+        for t in range(idx.shape[1]):
+            m += w[b, 1 + j, idx[b, t]]
+            sg += w[b, 1 + n + j, idx[b, t]]
+        side[b, j] = -1.0 if sg < lo else (1.0 if sg > hi else 0.0)
+        sg = min(max(sg, lo), hi)
+        mu[b, j] = m
+        sigma[b, j] = sg
+        a[b, j] = m if greedy else m + sg * normal(rng, b)
+
+
 @nb.njit(cache=True)
 def ahc_act(w, idx, lo, hi, greedy, active, rng, v, a, mu, sigma, side):  # pragma: no cover
     """Critic value, Gaussian parameters and sampled action of every active lane."""
-    n = a.shape[1]
     for b in range(w.shape[0]):
-        if not active[b]:
-            continue
-        s = 0.0
-        for t in range(idx.shape[1]):
-            s += w[b, 0, idx[b, t]]
-        v[b] = s
-        for j in range(n):
-            m = 0.0
-            sg = 0.0
-            for t in range(idx.shape[1]):
-                m += w[b, 1 + j, idx[b, t]]
-                sg += w[b, 1 + n + j, idx[b, t]]
-            side[b, j] = -1.0 if sg < lo else (1.0 if sg > hi else 0.0)
-            sg = min(max(sg, lo), hi)
-            mu[b, j] = m
-            sigma[b, j] = sg
-            a[b, j] = m if greedy else m + sg * normal(rng, b)
+        if active[b]:
+            ahc_act_lane(w, idx, lo, hi, greedy, rng, v, a, mu, sigma, side, b)
+
+
+@nb.njit(cache=True, inline="always")
+def ahc_learn_lane(
+    w,
+    idx,
+    idx_next,
+    v,
+    a,
+    mu,
+    sigma,
+    side,
+    reward,
+    terminal,
+    done,
+    q_idx,
+    q_extra,
+    q_len,
+    alpha,
+    beta,
+    gamma,
+    lam,
+    b,
+):  # pragma: no cover
+    """Eq. 1-4 for lane ``b`` with its trace queue (see :meth:`AHCAgent.learn`); ``reward``,
+    ``terminal`` and ``done`` are the lane's.  Returns the TD error."""
+    n = a.shape[1]
+    big_k, tilings = q_idx.shape[1], q_idx.shape[2]
+    v_next = 0.0
+    if not terminal:
+        for t in range(tilings):
+            v_next += w[b, 0, idx_next[b, t]]
+    eps = reward + gamma * v_next - v[b]  # Eq. 1
+    for k in range(big_k - 1, 0, -1):  # element by element: no temporary copies
+        for t in range(tilings):
+            q_idx[b, k, t] = q_idx[b, k - 1, t]
+        for e in range(q_extra.shape[2]):
+            q_extra[b, k, e] = q_extra[b, k - 1, e]
+    for t in range(tilings):
+        q_idx[b, 0, t] = idx[b, t]
+    for j in range(n):  # Eq. 3: characteristic eligibilities
+        d = a[b, j] - mu[b, j]
+        s2 = sigma[b, j] * sigma[b, j]
+        q_extra[b, 0, j] = d / s2
+        q_extra[b, 0, n + j] = (d * d - s2) / (s2 * sigma[b, j])
+        q_extra[b, 0, 2 * n + j] = side[b, j]
+    q_len[b] = min(q_len[b] + 1, big_k)
+    decay = 1.0
+    for k in range(q_len[b]):
+        dv = alpha * eps * decay  # Eq. 2
+        for t in range(tilings):
+            w[b, 0, q_idx[b, k, t]] += dv
+        for j in range(n):  # Eq. 4
+            dmu = beta * eps * decay * q_extra[b, k, j]
+            dsg = beta * eps * decay * q_extra[b, k, n + j]
+            sd = q_extra[b, k, 2 * n + j]
+            if (sd < 0.0 and dsg < 0.0) or (sd > 0.0 and dsg > 0.0):
+                dsg = 0.0  # sigma held at its bound: do not push it further out
+            for t in range(tilings):
+                w[b, 1 + j, q_idx[b, k, t]] += dmu
+                w[b, 1 + n + j, q_idx[b, k, t]] += dsg
+        decay *= lam
+    if done:
+        q_len[b] = 0
+    return eps
 
 
 @nb.njit(cache=True)
@@ -280,46 +375,40 @@ def ahc_learn(
     lam,
     eps_out,
 ):
-    """Eq. 1-4 for every lane, with the trace queue (see :meth:`AHCAgent.learn`)."""
-    n = a.shape[1]
-    big_k, tilings = q_idx.shape[1], q_idx.shape[2]
+    """Eq. 1-4 for every active lane, with the trace queue (see :meth:`AHCAgent.learn`)."""
     for b in range(w.shape[0]):
-        if not active[b]:
-            continue
-        v_next = 0.0
-        if not terminal[b]:
-            for t in range(tilings):
-                v_next += w[b, 0, idx_next[b, t]]
-        eps = reward[b] + gamma * v_next - v[b]  # Eq. 1
-        eps_out[b] = eps
-        for k in range(big_k - 1, 0, -1):
-            q_idx[b, k] = q_idx[b, k - 1]
-            q_extra[b, k] = q_extra[b, k - 1]
-        q_idx[b, 0] = idx[b]
-        for j in range(n):  # Eq. 3: characteristic eligibilities
-            d = a[b, j] - mu[b, j]
-            s2 = sigma[b, j] * sigma[b, j]
-            q_extra[b, 0, j] = d / s2
-            q_extra[b, 0, n + j] = (d * d - s2) / (s2 * sigma[b, j])
-            q_extra[b, 0, 2 * n + j] = side[b, j]
-        q_len[b] = min(q_len[b] + 1, big_k)
-        decay = 1.0
-        for k in range(q_len[b]):
-            dv = alpha * eps * decay  # Eq. 2
-            for t in range(tilings):
-                w[b, 0, q_idx[b, k, t]] += dv
-            for j in range(n):  # Eq. 4
-                dmu = beta * eps * decay * q_extra[b, k, j]
-                dsg = beta * eps * decay * q_extra[b, k, n + j]
-                sd = q_extra[b, k, 2 * n + j]
-                if (sd < 0.0 and dsg < 0.0) or (sd > 0.0 and dsg > 0.0):
-                    dsg = 0.0  # sigma held at its bound: do not push it further out
-                for t in range(tilings):
-                    w[b, 1 + j, q_idx[b, k, t]] += dmu
-                    w[b, 1 + n + j, q_idx[b, k, t]] += dsg
-            decay *= lam
-        if done[b]:
-            q_len[b] = 0
+        if active[b]:
+            eps_out[b] = ahc_learn_lane(
+                w,
+                idx,
+                idx_next,
+                v,
+                a,
+                mu,
+                sigma,
+                side,
+                reward[b],
+                terminal[b],
+                done[b],
+                q_idx,
+                q_extra,
+                q_len,
+                alpha,
+                beta,
+                gamma,
+                lam,
+                b,
+            )
+
+
+@nb.njit(cache=True, inline="always")
+def ahc_value_lane(w, idx, b):  # pragma: no cover
+    """The critic ``V(x)`` of lane ``b`` at the cells ``idx[b]`` (float64 sum, as
+    :func:`armrl.cmac.cmac_values`)."""
+    s = 0.0
+    for t in range(idx.shape[1]):
+        s += w[b, 0, idx[b, t]]
+    return s
 
 
 class QAgent(_Agent):
@@ -415,23 +504,99 @@ class QAgent(_Agent):
         )
         return delta
 
+    def kernel_args(self) -> tuple:
+        """The learners' arrays and constants as :func:`armrl.fastloop.q_steps` takes them:
+        ``(weights, idx, idx_next, choice, qsel, rng, actions, queue idx, queue actions,
+        queue length, temperature, beta, gamma, lambda, n in the weights' precision)``, the
+        arrays shared, not copied."""
+        q, cfg = self.queue, self.config
+        return (
+            self.weights,
+            self._idx,
+            self._idx_next,
+            self._choice,
+            self._qsel,
+            self.rng,
+            self.actions,
+            q.idx,
+            q.extra,
+            q.length,
+            cfg.temperature,
+            self.step_sizes[1],
+            cfg.gamma,
+            cfg.lam,
+            self.weights.dtype.type(self.n),
+        )
+
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """``Q_j(x, l)`` for states ``(B, d)``: ``(B, n, A)``."""
         idx = self.coder.indices(obs)
         return self.weights[np.arange(self.batch)[:, None], :, idx].sum(axis=1)
 
     def value(self, obs: np.ndarray) -> np.ndarray:
-        """``max_l Q_j(x, l)`` averaged over joints, ``(B,)``: the Q agent's state value."""
-        return self.q_values(obs).max(axis=2).mean(axis=1)
+        """``max_l Q_j(x, l)`` averaged over joints, ``(B,)``: the Q agent's state value.
+
+        In the weights' precision: ``q_values(obs).max(axis=2).mean(axis=1)`` computed
+        without numpy's temporaries (:func:`q_value_lane`, equal bit for bit).
+        """
+        idx = self.coder.indices(obs)
+        out = np.empty(self.batch, dtype=self.weights.dtype)
+        q_values_mean_max(self.weights, idx, self.weights.dtype.type(self.n), out)
+        return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _q_row(w, b, j, idx_b, out):  # pragma: no cover
+    """``out[l] = Q_j(x, l)`` of lane ``b`` at the cells ``idx_b`` (float64 sums)."""
     for act in range(out.shape[0]):
         out[act] = 0.0
     for t in range(idx_b.shape[0]):
         for act in range(out.shape[0]):
             out[act] += w[b, j, idx_b[t], act]
+
+
+@nb.njit(cache=True, inline="always")
+def _row_max(q):  # pragma: no cover
+    """``q.max()`` of a 1-D float array (the first NaN if any), written out: no NRT needed."""
+    best = q[0]
+    if best != best:
+        return best
+    for k in range(1, q.shape[0]):
+        v = q[k]
+        if v != v:
+            return v
+        if v > best:
+            best = v
+    return best
+
+
+@nb.njit(cache=True, inline="always")
+def q_act_lane(w, idx, temperature, greedy, rng, choice, qsel, q, p, b):  # pragma: no cover
+    """Boltzmann (Eq. 6) or greedy choice of every joint of lane ``b``; ``q`` and ``p``
+    ``(A,)`` are scratch."""
+    count = w.shape[3]
+    for j in range(w.shape[1]):
+        _q_row(w, b, j, idx[b], q)
+        best = 0
+        for act in range(1, count):
+            if q[act] > q[best]:
+                best = act
+        pick = best
+        if not greedy:
+            total = 0.0
+            for act in range(count):
+                p[act] = np.exp((q[act] - q[best]) / temperature)
+                total += p[act]
+            u = uniform(rng, b) * total
+            pick = count - 1
+            acc = 0.0
+            for act in range(count):
+                acc += p[act]
+                if u < acc:
+                    pick = act
+                    break
+        choice[b, j] = pick
+        qsel[b, j] = q[pick]
 
 
 @nb.njit(cache=True)
@@ -441,30 +606,60 @@ def q_act(w, idx, temperature, greedy, active, rng, choice, qsel):  # pragma: no
     q = np.empty(count)
     p = np.empty(count)
     for b in range(w.shape[0]):
-        if not active[b]:
-            continue
-        for j in range(w.shape[1]):
-            _q_row(w, b, j, idx[b], q)
-            best = 0
-            for act in range(1, count):
-                if q[act] > q[best]:
-                    best = act
-            pick = best
-            if not greedy:
-                total = 0.0
-                for act in range(count):
-                    p[act] = np.exp((q[act] - q[best]) / temperature)
-                    total += p[act]
-                u = uniform(rng, b) * total
-                pick = count - 1
-                acc = 0.0
-                for act in range(count):
-                    acc += p[act]
-                    if u < acc:
-                        pick = act
-                        break
-            choice[b, j] = pick
-            qsel[b, j] = q[pick]
+        if active[b]:
+            q_act_lane(w, idx, temperature, greedy, rng, choice, qsel, q, p, b)
+
+
+@nb.njit(cache=True, inline="always")
+def q_learn_lane(
+    w,
+    idx,
+    idx_next,
+    choice,
+    qsel,
+    reward,
+    terminal,
+    done,
+    q_idx,
+    q_act_,
+    q_len,
+    beta,
+    gamma,
+    lam,
+    delta,
+    q,
+    b,
+):  # pragma: no cover
+    """Eq. 5 with the trace queue for lane ``b`` (see :meth:`QAgent.learn`); ``reward``,
+    ``terminal`` and ``done`` are the lane's, ``q`` ``(A,)`` is scratch."""
+    n = w.shape[1]
+    big_k, tilings = q_idx.shape[1], q_idx.shape[2]
+    for j in range(n):
+        best = 0.0
+        if not terminal:
+            _q_row(w, b, j, idx_next[b], q)
+            best = _row_max(q)
+        delta[b, j] = reward + gamma * best - qsel[b, j]
+    for k in range(big_k - 1, 0, -1):  # element by element: no temporary copies
+        for t in range(tilings):
+            q_idx[b, k, t] = q_idx[b, k - 1, t]
+        for j in range(n):
+            q_act_[b, k, j] = q_act_[b, k - 1, j]
+    for t in range(tilings):
+        q_idx[b, 0, t] = idx[b, t]
+    for j in range(n):
+        q_act_[b, 0, j] = choice[b, j]
+    q_len[b] = min(q_len[b] + 1, big_k)
+    decay = 1.0
+    for k in range(q_len[b]):
+        for j in range(n):
+            d = beta * decay * delta[b, j]
+            a = q_act_[b, k, j]
+            for t in range(tilings):
+                w[b, j, q_idx[b, k, t], a] += d
+        decay *= lam
+    if done:
+        q_len[b] = 0
 
 
 @nb.njit(cache=True)
@@ -486,35 +681,59 @@ def q_learn(
     lam,
     delta,
 ):
-    """Eq. 5 with the trace queue for every lane (see :meth:`QAgent.learn`)."""
-    n, count = w.shape[1], w.shape[3]
-    big_k, tilings = q_idx.shape[1], q_idx.shape[2]
-    q = np.empty(count)
+    """Eq. 5 with the trace queue for every active lane (see :meth:`QAgent.learn`)."""
+    q = np.empty(w.shape[3])
     for b in range(w.shape[0]):
-        if not active[b]:
-            continue
-        for j in range(n):
-            best = 0.0
-            if not terminal[b]:
-                _q_row(w, b, j, idx_next[b], q)
-                best = q.max()
-            delta[b, j] = reward[b] + gamma * best - qsel[b, j]
-        for k in range(big_k - 1, 0, -1):
-            q_idx[b, k] = q_idx[b, k - 1]
-            q_act_[b, k] = q_act_[b, k - 1]
-        q_idx[b, 0] = idx[b]
-        q_act_[b, 0] = choice[b]
-        q_len[b] = min(q_len[b] + 1, big_k)
-        decay = 1.0
-        for k in range(q_len[b]):
-            for j in range(n):
-                d = beta * decay * delta[b, j]
-                a = q_act_[b, k, j]
-                for t in range(tilings):
-                    w[b, j, q_idx[b, k, t], a] += d
-            decay *= lam
-        if done[b]:
-            q_len[b] = 0
+        if active[b]:
+            q_learn_lane(
+                w,
+                idx,
+                idx_next,
+                choice,
+                qsel,
+                reward[b],
+                terminal[b],
+                done[b],
+                q_idx,
+                q_act_,
+                q_len,
+                beta,
+                gamma,
+                lam,
+                delta,
+                q,
+                b,
+            )
+
+
+@nb.njit(cache=True, inline="always")
+def q_value_lane(w, idx, nf, b):  # pragma: no cover
+    """``max_l Q_j(x, l)`` averaged over joints for lane ``b`` at the cells ``idx[b]``.
+
+    Computed in the weights' precision (``nf`` is the number of joints in it), in numpy's
+    order: each ``Q_j(x, l)`` summed over the tilings in turn, the joints' maxima summed
+    in turn and divided by ``n``, so that it equals
+    ``QAgent.q_values(obs).max(axis=2).mean(axis=1)`` bit for bit (NaN too).
+    """
+    n, count, tilings = w.shape[1], w.shape[3], idx.shape[1]
+    total = w[b, 0, idx[b, 0], 0]
+    for j in range(n):
+        best = w[b, j, idx[b, 0], 0]
+        for act in range(count):
+            s = w[b, j, idx[b, 0], act]
+            for t in range(1, tilings):
+                s += w[b, j, idx[b, t], act]
+            if act == 0 or s > best or s != s:
+                best = s
+        total = best if j == 0 else total + best
+    return total / nf
+
+
+@nb.njit(cache=True)
+def q_values_mean_max(w, idx, nf, out):  # pragma: no cover
+    """:func:`q_value_lane` of every lane: ``out`` ``(B,)``."""
+    for b in range(w.shape[0]):
+        out[b] = q_value_lane(w, idx, nf, b)
 
 
 def make_agent(

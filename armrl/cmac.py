@@ -123,8 +123,13 @@ class TileCoder:
             raise ValueError(f"states must have shape (B, {self.dim}), got {x.shape}")
         if out is None:
             out = np.empty((x.shape[0], self.tilings), dtype=np.int64)
-        tile_indices(
-            x,
+        tile_indices(x, self.kernel_args(), out)
+        return out
+
+    def kernel_args(self) -> tuple:
+        """``(lower, inv_width, tiles, offsets, strides, per_tiling, hashed)``: the coder as
+        :func:`tile_lane` takes it."""
+        return (
             self.lower,
             self.inv_width,
             self.tiles,
@@ -132,32 +137,36 @@ class TileCoder:
             self.strides,
             self.per_tiling,
             self.hashed,
-            out,
         )
-        return out
+
+
+@nb.njit(cache=True, inline="always")
+def tile_lane(x, b, coder, out):  # pragma: no cover
+    """Active cells ``out[b]`` ``(T,)`` of the state ``x[b]``; ``coder`` is
+    :meth:`TileCoder.kernel_args`."""
+    lower, inv_width, tiles, offsets, strides, per_tiling, hashed = coder
+    for t in range(offsets.shape[0]):
+        cell = 0
+        for k in range(x.shape[1]):
+            c = int(np.floor((x[b, k] - lower[k]) * inv_width[k] + offsets[t, k]))
+            if c < 0:
+                c = 0
+            elif c > tiles[k]:
+                c = tiles[k]
+            cell += c * strides[k]
+        if hashed:  # SplitMix64's finaliser of (cell, tiling), reduced to the table
+            z = np.uint64(cell) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(t + 1)
+            z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+            z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+            cell = int((z ^ (z >> np.uint64(31))) % np.uint64(per_tiling))
+        out[b, t] = t * per_tiling + cell
 
 
 @nb.njit(cache=True)
-def tile_indices(
-    x, lower, inv_width, tiles, offsets, strides, per_tiling, hashed, out
-):  # pragma: no cover
-    """Numba kernel behind :meth:`TileCoder.indices`."""
+def tile_indices(x, coder, out):  # pragma: no cover
+    """Numba kernel behind :meth:`TileCoder.indices`: :func:`tile_lane` for every lane."""
     for b in range(x.shape[0]):
-        for t in range(offsets.shape[0]):
-            cell = 0
-            for k in range(x.shape[1]):
-                c = int(np.floor((x[b, k] - lower[k]) * inv_width[k] + offsets[t, k]))
-                if c < 0:
-                    c = 0
-                elif c > tiles[k]:
-                    c = tiles[k]
-                cell += c * strides[k]
-            if hashed:  # SplitMix64's finaliser of (cell, tiling), reduced to the table
-                z = np.uint64(cell) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(t + 1)
-                z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-                z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-                cell = int((z ^ (z >> np.uint64(31))) % np.uint64(per_tiling))
-            out[b, t] = t * per_tiling + cell
+        tile_lane(x, b, coder, out)
 
 
 @nb.njit(cache=True)

@@ -12,6 +12,11 @@ Per lane and cycle the loop records the figures of the paper's Figure 3
 (successes and steps) and what the pitfalls of this task make worth watching:
 collisions, joint-limit hits, time-outs, blow-ups, the mean collision reward and
 the critic's value at the trials' start states.
+
+The loop itself is :func:`step_loop` (one ``act``/``step``/``learn`` round trip
+through Python per control step), run compiled whole by
+:func:`armrl.fastloop.run_lanes` for the numba backend and armrl's own learners,
+with bit for bit the same results (``tests/test_fastloop.py``).
 """
 
 from __future__ import annotations
@@ -25,11 +30,13 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
+from armrl import fastloop
 from armrl.agents import Q_POS_ACTIONS, Q_TOR_ACTIONS, AgentConfig, make_agent
 from armrl.config import field, from_table
 from armrl.errors import ConfigError
+from armrl.fastloop import tally_lane
 from armrl.scene import Scene, load_scene
-from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
+from armrl.sim import BatchSim, StartSampler
 
 EXPERIMENTS = ("ahc-pos", "ahc-tor", "q-pos", "q-tor")
 METRIC_COLUMNS = (
@@ -135,21 +142,58 @@ def tally(event, reward, active, done, trials, counts):  # pragma: no cover
     5 blow-ups, 6 sum of collision rewards.
     """
     for b in range(event.shape[0]):
-        if not active[b]:
-            continue
-        counts[b, 0] += 1
-        if done[b]:
-            trials[b] += 1
-            e = event[b]
-            if e == GOAL:
-                counts[b, 1] += 1
-            elif e == COLLISION or e == JOINT_LIMIT:
-                counts[b, 2 if e == COLLISION else 3] += 1
-                counts[b, 6] += reward[b]
-            elif e == TIMEOUT:
-                counts[b, 4] += 1
-            elif e == BLOWUP:
-                counts[b, 5] += 1
+        if active[b]:
+            tally_lane(b, event[b], reward[b], done[b], trials, counts)
+
+
+def step_loop(
+    sim: BatchSim,
+    sampler: StartSampler,
+    agent,
+    active: np.ndarray,
+    trials: np.ndarray,
+    counts: np.ndarray,
+    target: int,
+    v_start: np.ndarray | None = None,
+    greedy: bool = False,
+    on_step: Callable[[int, int], None] | None = None,
+    every: int = 1,
+) -> None:
+    """Run the active lanes until each has ended ``target`` trials, one control step per
+    iteration in Python: the reference of :func:`armrl.fastloop.run_lanes` (same
+    arguments), and the loop for other backends and agents.
+
+    Per step: the active lanes act, every lane is stepped, the active lanes learn (when
+    ``v_start`` is given: training) and are tallied, lanes that have ended ``target``
+    trials stop, and the others whose trial ended get a new start (where training adds
+    the critic's value to ``v_start``).  ``on_step(trials, successes)`` hears the
+    totals after every ``every`` steps (or as many as it answered last time, see
+    :func:`armrl.fastloop.next_call`) and after the last.
+    """
+    learn = v_start is not None
+    until = fastloop.next_call(None, every)  # steps until the next call of on_step
+    while active.any():
+        action = agent.act(sim.observation(), greedy=greedy, active=active)
+        result = sim.step(action)
+        done = result.terminated | result.truncated
+        if learn:
+            agent.learn(sim.observation(), result.reward, result.terminated, done, active)
+        tally(result.event, result.reward, active, done, trials, counts)
+        active &= trials < target
+        restart = np.flatnonzero(done & active)
+        if restart.size:
+            sampler.reset(restart)
+            if learn:
+                v_start[restart] += agent.value(sim.observation())[restart]
+        until -= 1
+        if on_step is not None and (until == 0 or not active.any()):
+            until = fastloop.next_call(on_step(int(trials.sum()), int(counts[:, 1].sum())), every)
+
+
+def run_lanes(sim, sampler, agent, *args, **kwargs) -> None:
+    """:func:`armrl.fastloop.run_lanes` where it applies, else :func:`step_loop`."""
+    fused = fastloop.supported(sim, agent)
+    (fastloop.run_lanes if fused else step_loop)(sim, sampler, agent, *args, **kwargs)
 
 
 class Trainer:
@@ -177,11 +221,16 @@ class Trainer:
         self.rows: list[dict] = []
         self.total_steps = 0
 
-    def run_cycle(self, on_step: Callable[[int, int], None] | None = None) -> list[dict]:
+    def run_cycle(
+        self, on_step: Callable[[int, int], None] | None = None, every: int = 1
+    ) -> list[dict]:
         """Train every lane for one cycle of ``config.trials`` trials; return its metric rows.
 
-        ``on_step(trials, successes)`` is called after every control step with the totals
-        over lanes so far in this cycle (for progress bars).
+        ``on_step(trials, successes)`` is called after every ``every`` control steps (and
+        after the cycle's last) with the totals over lanes so far in this cycle (for
+        progress bars and live views); if it returns a positive integer ``k``, the next
+        call comes ``k`` steps later instead.  Calls are not free: one per step costs
+        about 8 microseconds per step in the compiled loop (:mod:`armrl.fastloop`).
         """
         cfg, sim, agent = self.config, self.sim, self.agent
         lanes = np.arange(cfg.seeds)
@@ -191,19 +240,8 @@ class Trainer:
         active = np.ones(cfg.seeds, dtype=bool)
         self.sampler.reset(lanes)
         v_start += agent.value(sim.observation())
-        while active.any():
-            action = agent.act(sim.observation(), active=active)
-            result = sim.step(action)
-            done = result.terminated | result.truncated
-            agent.learn(sim.observation(), result.reward, result.terminated, done, active)
-            tally(result.event, result.reward, active, done, trials, counts)
-            active &= trials < cfg.trials
-            restart = np.flatnonzero(done & active)
-            if restart.size:
-                self.sampler.reset(restart)
-                v_start[restart] += agent.value(sim.observation())[restart]
-            if on_step is not None:
-                on_step(int(trials.sum()), int(counts[:, 1].sum()))
+        run_lanes(sim, self.sampler, agent, active, trials, counts, cfg.trials, v_start,
+                  on_step=on_step, every=every)  # fmt: skip
         self.cycle += 1
         self.total_steps += int(counts[:, 0].sum())
         rows = []
@@ -247,14 +285,7 @@ def evaluate(
     active = np.ones(batch, dtype=bool)
     saved = agent.rng.copy()
     sampler.reset(np.arange(batch))
-    while active.any():
-        result = sim.step(agent.act(sim.observation(), greedy=greedy, active=active))
-        done = result.terminated | result.truncated
-        tally(result.event, result.reward, active, done, done_trials, counts)
-        active &= done_trials < trials
-        restart = np.flatnonzero(done & active)
-        if restart.size:
-            sampler.reset(restart)
+    run_lanes(sim, sampler, agent, active, done_trials, counts, trials, greedy=greedy)
     agent.rng[...] = saved
     return {
         "successes": counts[:, 1],

@@ -69,12 +69,17 @@ The control step
 ----------------
 :func:`control_step` runs a whole control step of a batch, lane by lane, with
 exactly the semantics of :meth:`armrl.sim.BatchSim.step` on the Pinocchio path
-(substeps of semi-implicit Euler, the PD law evaluated every substep in
-position mode, torques clipped to the effort limits, then at every substep the
-blow-up, joint-limit and obstacle checks in that order, lanes frozen at the
-event, the goal checked at the end, timeout, and the reward of
-:func:`armrl.sim.reward`).  The first touching pair is the first in the order
-of :attr:`armrl.collision.CollisionChecker.pairs` (cylinders x obstacles).
+(actions checked for NaN and clipped to the actuator bounds, substeps of
+semi-implicit Euler, the PD law evaluated every substep in position mode, torques
+clipped to the effort limits, then at every substep the blow-up, joint-limit and
+obstacle checks in that order, lanes frozen at the event, the goal checked at the
+end, timeout, and the reward of :func:`armrl.sim.reward`).  The first touching
+pair is the first in the order of :attr:`armrl.collision.CollisionChecker.pairs`
+(cylinders x obstacles).  Its body is :func:`step_lanes`, which the compiled
+training loop of :mod:`armrl.fastloop` inlines as well; both are compiled
+without numba's reference counting (``_nrt=False``), whose atomic operations on
+the arrays passed between the inlined helpers otherwise took about a third of
+the time, and take their scratch arrays (:func:`workspace`) from the caller.
 """
 
 from __future__ import annotations
@@ -389,32 +394,44 @@ class PlanarStepper:
         self.limits = np.ascontiguousarray(
             np.stack([self.model.lower, self.model.upper, self.model.effort])
         )
+        n = self.model.n_joints
+        bound = self.model.effort if mode == "torque" else np.full(n, cfg.sim.max_position_change)
+        self.bound = np.ascontiguousarray(bound, dtype=np.float64)
+        self.ws = workspace(n)
+
+    def screen_starts(self, q: np.ndarray, goal: np.ndarray, far: float, band: float):
+        """:func:`screen_starts` of a C-contiguous ``(B, n)`` batch: ``(ok, unsure)``."""
+        c, m = self.checker, self.model
+        ok, unsure = np.empty(len(q), dtype=bool), np.empty(len(q), dtype=bool)
+        args = (c.bodies, c.cyl, c.obs, m.tip_joint, m.tip, np.asarray(goal, float), far, band)
+        screen_starts(*args, q, ok, unsure)
+        return ok, unsure
+
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        """``(bound, par, body, limits, cyl, obs)``: what :func:`step_lanes` needs besides
+        the state."""
+        c = self.checker
+        return self.bound, self.par, c.bodies, self.limits, c.cyl, c.obs
 
     def step(self, q: np.ndarray, dq: np.ndarray, steps: np.ndarray, action: np.ndarray):
         """One control step of every lane, in place on ``q``, ``dq`` ``(B, n)`` and ``steps``
-        ``(B,)``; ``action`` ``(B, n)`` is already clipped.
+        ``(B,)``.
+
+        ``action`` ``(B, n)``, C-contiguous float64, is clipped to the actuator bounds in
+        place; ``ValueError`` if it holds NaN or infinity (then nothing moves).
 
         Returns
         -------
         tuple
             ``(reward, event, terminated, truncated, hit_joint, hit_obstacle)``, each ``(B,)``.
         """
-        c = self.checker
-        return control_step(
-            q,
-            dq,
-            steps,
-            np.ascontiguousarray(action, dtype=np.float64),
-            self.par,
-            c.bodies,
-            self.limits,
-            c.cyl,
-            c.obs,
-        )
+        out = step_outputs(q.shape[0])
+        control_step(q, dq, steps, action, *self.kernel_args(), self.ws, out)
+        return out
 
 
 # -- kernels --------------------------------------------------------------------------------------
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _aba_lane(body, gx, gy, q, dq, tau, ddq, xf, cb, ia, pa, uu, ud, tmp):  # pragma: no cover
     """Planar ABA of one state: ``ddq`` ``(n,)`` from ``q``, ``dq``, ``tau``.
 
@@ -541,7 +558,7 @@ def aba_batch(body, gravity, q, dq, tau, out):  # pragma: no cover
         )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _frames_lane(body, q, fr):  # pragma: no cover
     """World pose of every planar frame: ``fr[k] = (cos phi, sin phi, x, y, phi)``."""
     phi = 0.0
@@ -571,7 +588,7 @@ def frames_batch(body, q, out):  # pragma: no cover
         _frames_lane(body, q[b], out[b])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _point_rect(px, py, cx, cy, ux, uy, hx, hy):  # pragma: no cover
     """Signed distance of a point to a rectangle (centre, unit x axis, half sizes)."""
     dx = px - cx
@@ -583,7 +600,7 @@ def _point_rect(px, py, cx, cy, ux, uy, hx, hy):  # pragma: no cover
     return np.sqrt(ox * ox + oy * oy) + min(max(lx, ly), 0.0)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _rect_corners_to(cx, cy, ux, uy, hx, hy, ox, oy, vx, vy, gx, gy):  # pragma: no cover
     """Smallest distance of the corners of rectangle 1 to rectangle 2 (both given by centre,
     unit x axis and half sizes), assuming they do not overlap."""
@@ -598,7 +615,7 @@ def _rect_corners_to(cx, cy, ux, uy, hx, hy, ox, oy, vx, vy, gx, gy):  # pragma:
     return best
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _pair_distance(ax, ay, bx, by, radius, obs, k, exact):  # pragma: no cover
     """Signed distance of the footprint of the cylinder ``a``-``b`` (world, radius ``radius``)
     to obstacle ``k``.  Contact is ``<= 0``; with ``exact`` false a positive value is only a
@@ -634,7 +651,7 @@ def _pair_distance(ax, ay, bx, by, radius, obs, k, exact):  # pragma: no cover
     return min(d1, d2)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _cyl_world(cyl, i, fr):  # pragma: no cover
     """World ends ``(ax, ay, bx, by)`` of cylinder ``i`` given the frames ``fr``."""
     j = int(cyl[i, C_JOINT])
@@ -647,7 +664,7 @@ def _cyl_world(cyl, i, fr):  # pragma: no cover
     return ax, ay, bx, by
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _first_contact_lane(cyl, obs, fr):  # pragma: no cover
     """Index (cylinder-major) of the first touching pair, or -1."""
     nobs = obs.shape[0]
@@ -691,13 +708,95 @@ def first_contact_batch(body, cyl, obs, q, out):  # pragma: no cover
 
 
 @nb.njit(cache=True)
-def control_step(q, dq, steps, action, par, body, limits, cyl, obs):  # pragma: no cover
-    """One control step of a batch, in place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``.
+def screen_starts(
+    body, cyl, obs, tip_joint, tip, goal, far, band, q, ok, unsure
+):  # pragma: no cover
+    """Start-state screening of a batch ``q`` ``(B, n)``: ``ok[b]`` when the arm is clear of
+    every obstacle and its tip farther than ``far`` from ``goal``; ``unsure[b]`` (and ``ok``
+    undecided) when the arm is within ``band`` of contact or the tip within ``band`` of
+    ``far``, where the answer is left to the reference checks."""
+    fr = np.empty((body.shape[0], 5))
+    nobs = obs.shape[0]
+    for b in range(q.shape[0]):
+        _frames_lane(body, q[b], fr)
+        c = fr[tip_joint, 0]
+        s = fr[tip_joint, 1]
+        ex = fr[tip_joint, 2] + c * tip[0] - s * tip[1] - goal[0]
+        ey = fr[tip_joint, 3] + s * tip[0] + c * tip[1] - goal[1]
+        r = np.sqrt(ex * ex + ey * ey)
+        closest = np.inf
+        for i in range(cyl.shape[0]):
+            ax, ay, bx, by = _cyl_world(cyl, i, fr)
+            mx = 0.5 * (ax + bx)
+            my = 0.5 * (ay + by)
+            for k in range(nobs):
+                dx = obs[k, O_CX] - mx
+                dy = obs[k, O_CY] - my
+                reach = cyl[i, C_BOUND] + obs[k, O_BOUND] + band
+                if dx * dx + dy * dy > reach * reach:
+                    continue  # the bounding circles are more than band apart
+                d = _pair_distance(ax, ay, bx, by, cyl[i, C_RADIUS], obs, k, True)
+                closest = min(closest, d)
+        unsure[b] = abs(closest) <= band or abs(r - far) <= band
+        ok[b] = closest > 0.0 and r > far
 
-    Exactly :meth:`armrl.sim.BatchSim.step` (see the module docstring); ``action`` must be
-    clipped already.  Returns ``(reward, event, terminated, truncated, hit_joint,
-    hit_obstacle)``.
+
+@nb.njit(cache=True)
+def workspace(n):  # pragma: no cover
+    """Scratch arrays of :func:`step_lanes` for an ``n``-joint arm (allocate once, reuse)."""
+    return (
+        np.empty((n, 4)),  # xf, cb, ia, pa, uu, ud, tmp: the ABA's (see _aba_lane)
+        np.empty((n, 3)),
+        np.empty((n, 3, 3)),
+        np.empty((n, 3)),
+        np.empty((n, 3)),
+        np.empty((n, 2)),
+        np.empty((3, 3)),
+        np.empty((n, 5)),  # fr: planar frames
+        np.empty(n),  # tau
+        np.empty(n),  # ddq
+        np.empty(n),  # target: the PD set point
+    )
+
+
+@nb.njit(cache=True)
+def step_outputs(nb_lanes):  # pragma: no cover
+    """Fresh ``(reward, event, terminated, truncated, hit_joint, hit_obstacle)`` arrays."""
+    return (
+        np.zeros(nb_lanes),
+        np.zeros(nb_lanes, dtype=np.int64),
+        np.zeros(nb_lanes, dtype=np.bool_),
+        np.zeros(nb_lanes, dtype=np.bool_),
+        np.full(nb_lanes, -1, dtype=np.int64),
+        np.full(nb_lanes, -1, dtype=np.int64),
+    )
+
+
+@nb.njit(cache=True)
+def check_actions(action, active):  # pragma: no cover
+    """Raise ``ValueError`` if an active lane's action (every lane's if ``active`` is
+    None) holds NaN or infinity."""
+    for b in range(action.shape[0]):
+        if active is None or active[b]:
+            for j in range(action.shape[1]):
+                if not np.isfinite(action[b, j]):
+                    raise ValueError("action contains NaN or infinity")
+
+
+@nb.njit(cache=True, inline="always")
+def step_lanes(
+    q, dq, steps, action, active, bound, par, body, limits, cyl, obs, ws, out
+):  # pragma: no cover
+    """One control step of the lanes where ``active`` is true (every lane if it is None), in
+    place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``; the other lanes are left alone.
+
+    Exactly :meth:`armrl.sim.BatchSim.step` (see the module docstring).  ``action``
+    ``(B, n)`` must be finite (:func:`check_actions`); it is clipped to ``[-bound, bound]``
+    in place.  ``ws`` is :func:`workspace` and ``out`` is :func:`step_outputs`, whose
+    entries of the active lanes are written.
     """
+    reward, event, terminated, truncated, hit_joint, hit_obstacle = out
+    xf, cb, ia, pa, uu, ud, tmp, fr, tau, ddq, target = ws
     nb_lanes, n = q.shape
     dt = par[P_DT]
     substeps = int(par[P_SUBSTEPS])
@@ -709,25 +808,20 @@ def control_step(q, dq, steps, action, par, body, limits, cyl, obs):  # pragma: 
     gy = par[P_GY]
     tip_joint = int(par[P_TIP_JOINT])
     nobs = obs.shape[0]
-    reward = np.zeros(nb_lanes)
-    event = np.zeros(nb_lanes, dtype=np.int64)
-    terminated = np.zeros(nb_lanes, dtype=np.bool_)
-    truncated = np.zeros(nb_lanes, dtype=np.bool_)
-    hit_joint = np.full(nb_lanes, -1, dtype=np.int64)
-    hit_obstacle = np.full(nb_lanes, -1, dtype=np.int64)
-    xf, cb, ia = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3, 3))
-    pa, uu, ud, tmp = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 2)), np.empty((3, 3))
-    fr = np.empty((n, 5))
-    tau = np.empty(n)
-    ddq = np.empty(n)
-    target = np.empty(n)
     lower = limits[0]
     upper = limits[1]
     effort = limits[2]
     for b in range(nb_lanes):
+        if active is not None and not active[b]:
+            continue
+        for j in range(n):  # np.clip, for finite values
+            action[b, j] = min(max(action[b, j], -bound[j]), bound[j])
         qb = q[b]
         dqb = dq[b]
         ev = NONE
+        truncated[b] = False
+        hit_joint[b] = -1
+        hit_obstacle[b] = -1
         if position:
             for j in range(n):
                 target[j] = qb[j] + action[b, j]
@@ -801,4 +895,21 @@ def control_step(q, dq, steps, action, par, body, limits, cyl, obs):  # pragma: 
         elif ev == BLOWUP:
             r = par[P_R_FLOOR]
         reward[b] = r
-    return reward, event, terminated, truncated, hit_joint, hit_obstacle
+
+
+@nb.njit(cache=True, _nrt=False)
+def control_step(
+    q, dq, steps, action, bound, par, body, limits, cyl, obs, ws, out
+):  # pragma: no cover
+    """One control step of a batch, in place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``.
+
+    Exactly :meth:`armrl.sim.BatchSim.step` (see the module docstring).  ``action``
+    ``(B, n)`` is clipped to ``[-bound, bound]`` in place; if any lane's action holds
+    NaN or infinity, ``ValueError`` is raised before any lane moves.  ``ws`` is
+    :func:`workspace`; the results go to ``out`` (:func:`step_outputs`).
+
+    Compiled without numba's reference counting (``_nrt=False``: nothing is allocated
+    here), which would otherwise cost a third of the time in atomic increments.
+    """
+    check_actions(action, None)
+    step_lanes(q, dq, steps, action, None, bound, par, body, limits, cyl, obs, ws, out)

@@ -175,6 +175,13 @@ class BatchSim:
         """The paper's state ``x = [theta_1, dtheta_1, theta_2, dtheta_2, ...]``, ``(B, 2n)``."""
         return np.stack([self.q, self.dq], axis=2).reshape(self.batch, 2 * self.n)
 
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        """``(q, dq, steps, bound, par, body, limits, cyl, obs)``: the state and the
+        numba backend's arrays, as :func:`armrl.fastsim.step_lanes` takes them."""
+        if self._fast is None:
+            raise ValueError("kernel_args: only the numba backend has compiled kernels")
+        return (self.q, self.dq, self.steps, *self._fast.kernel_args())
+
     def end_effector(self) -> np.ndarray:
         """End-effector positions ``(B, 2)``."""
         return self.arm.end_effector(self.q)
@@ -201,11 +208,18 @@ class BatchSim:
         Parameters
         ----------
         action
-            ``(B, n)`` torques (Nm) or position changes (rad), by :attr:`mode`.
+            ``(B, n)`` torques (Nm) or position changes (rad), by :attr:`mode`.  It is
+            validated and clipped as by :meth:`check_action` (the numba backend does both
+            inside its kernel, on a copy).
         """
-        action = self.check_action(action)
         if self._fast is not None:
+            action = np.array(action, dtype=np.float64, order="C")  # a copy: clipped in place
+            if action.shape != (self.batch, self.n):
+                raise ValueError(
+                    f"action must have shape {(self.batch, self.n)}, got {action.shape}"
+                )
             return StepResult(*self._fast.step(self.q, self.dq, self.steps, action))
+        action = self.check_action(action)
         cfg = self.scene.config
         dt, arm = cfg.sim.dt, self.arm
         alive = np.ones(self.batch, dtype=bool)
@@ -258,6 +272,35 @@ class BatchSim:
             hit_joint[lane], hit_obstacle[lane] = self.checker.first_contact(self.q[lane])
 
 
+SCREEN_BAND = 1e-4  # m: start screening leaves cases this close to a boundary to the reference
+
+
+def _start_ok(sim: BatchSim, q: np.ndarray) -> np.ndarray:
+    """Which configurations ``q`` ``(K, n)`` are valid starts: clear of the obstacles (coal,
+    :attr:`BatchSim.checker`) and with the end effector farther than twice the goal
+    tolerance from the destination (:meth:`armrl.robot.Arm.end_effector`).
+
+    With the numba backend the planar model answers first (:func:`armrl.fastsim.screen_starts`)
+    and the reference checks run only on configurations within ``SCREEN_BAND`` of contact
+    or of the distance limit; the planar distances agree with coal's to 2.5e-6 m and its
+    end effector with Pinocchio's to 1e-12 m (``tests/test_fastsim.py``), so the answers
+    are the reference's, 15 times faster.
+    """
+    far = 2 * sim.scene.config.goal.tolerance
+    q = np.ascontiguousarray(q, dtype=float)
+    if sim._fast is not None:
+        ok, unsure = sim._fast.screen_starts(q, sim.scene.goal, far, SCREEN_BAND)
+        if unsure.any():
+            ok[unsure] = _start_ok_reference(sim, q[unsure], far)
+        return ok
+    return _start_ok_reference(sim, q, far)
+
+
+def _start_ok_reference(sim: BatchSim, q: np.ndarray, far: float) -> np.ndarray:
+    near = np.linalg.norm(sim.arm.end_effector(q) - sim.scene.goal, axis=1)
+    return ~sim.checker.any_collision(q) & (near > far)
+
+
 def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.ndarray:
     """Draw ``count`` random collision-free configurations ``(count, n)`` from ``rng``.
 
@@ -270,8 +313,7 @@ def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.nda
     out = np.empty((0, sim.n))
     for _ in range(1000):
         q = rng.uniform(lo, hi, size=(max(2 * count, 16), sim.n))
-        near = np.linalg.norm(arm.end_effector(q) - sim.scene.goal, axis=1)
-        ok = ~sim.checker.any_collision(q) & (near > 2 * cfg.goal.tolerance)
+        ok = _start_ok(sim, q)
         out = np.concatenate([out, q[ok]])
         if len(out) >= count:
             return out[:count]
@@ -311,6 +353,12 @@ class StartSampler:
             self._pos[lane] = 0
         self.sim.set_state(lanes, self._buf[lanes, self._pos[lanes]])
         self._pos[lanes] += 1
+
+    def buffers(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(starts, position)``: the drawn starts ``(B, block, n)`` and each lane's next
+        unused one ``(B,)``, shared, not copied.  The kernels of :mod:`armrl.fastloop` take
+        starts from them exactly as :meth:`reset` does and leave the refills to it."""
+        return self._buf, self._pos
 
     def state(self) -> dict[str, np.ndarray]:
         """The buffers, for checkpoints."""

@@ -1,0 +1,440 @@
+"""``armrl bench``: how fast armrl simulates and learns, against its peers, in one run.
+
+What is measured (all in this process, on this machine)
+-------------------------------------------------------
+1. **The simulator alone**: :meth:`armrl.sim.BatchSim.step` of ``B = 1, 32, 256``
+   arms of the scene, both backends (``numba``, ``pinocchio``), torque control with
+   pre-sampled random torques (uniform in +-5 Nm), lanes whose trial ended put at new
+   random starts by a :class:`~armrl.sim.StartSampler` as in training.  Unit: *arm
+   control-steps per second*, summed over the batch; one control step is
+   ``sim.substeps`` integration steps of ``sim.dt`` with the joint-limit, collision and
+   blow-up checks after each, and the goal, time-out and reward at the end.
+2. **Training**: :meth:`armrl.experiment.Trainer.run_cycle` (everything the ``train``
+   loop does per step: observe, tile-code, act, step, learn, tally, restart) for each
+   of the four experiments with 1 and 32 lanes, from fresh learners, in cycles of a
+   few trials.  Unit: *agent control-steps per second*, summed over lanes.
+3. **Peers.**  Gymnasium's ``Reacher-v5`` (MuJoCo), stepped alone (``gymnasium.make``,
+   so with its standard wrappers) with pre-sampled random actions and a reset at each
+   episode's end; unit: env steps per second (one env step is ``frame_skip = 2``
+   MuJoCo steps of 0.01 s).  Skipped, saying so, without ``gymnasium[mujoco]`` (the
+   ``bench`` extra).  And PyBullet stepping the scene's URDF, set up as
+   :mod:`armrl.crosscheck` sets it up (the URDF's dynamics, no obstacles), with torque
+   control: ``setJointMotorControlArray(TORQUE_CONTROL)`` and one ``stepSimulation``
+   per armrl substep, the arm put back at a random start every ``sim.max_steps``
+   control steps.  Convention: one arm control-step is ``sim.substeps``
+   ``stepSimulation`` calls; the raw ``stepSimulation`` rate is reported too.
+   Skipped without ``pybullet``.
+4. **Ratios** of every training and simulator rate to the peers', the issue's targets
+   (training with 32 lanes >= 10x Reacher, with 1 lane >= 1x Reacher; simulator with
+   256 arms >= 2x PyBullet's single-arm rate) and the memory per agent against
+   Table 1 (672K for AHC, 2048K for Q, read as KiB).
+
+How
+---
+Every measurement runs for ``seconds`` of wall time after a warm-up (numba
+compilation happens there) and is repeated in ``rounds`` interleaved rounds (each
+round measures everything once, so a load spike from other jobs hits the peers
+and armrl alike); the best round counts.  The load average before and after is
+reported: on a machine shared with other jobs the ratios are the figures to trust.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from importlib import metadata
+
+import numpy as np
+
+from armrl.agents import make_agent
+from armrl.experiment import EXPERIMENTS, Trainer, preset
+from armrl.scene import Scene, load_scene
+from armrl.sim import BACKENDS, BatchSim, StartSampler
+
+SIM_BATCHES = (1, 32, 256)
+TRAIN_LANES = (1, 32)
+TABLE1_MEMORY_K = {"ahc": 672, "q": 2048}  # Table 1: memory per agent, K = 1024 bytes
+TORQUE_RANGE = 5.0  # Nm: the random torques of the simulator and PyBullet measurements
+TRAIN_TRIALS = {1: 40, 32: 8}  # trials per lane and cycle of the training measurements
+TARGETS = (
+    # (name, numerator key, denominator key, minimum ratio)
+    ("training, 32 lanes / Reacher-v5", "training_32", "reacher", 10.0),
+    ("training, 1 lane / Reacher-v5", "training_1", "reacher", 1.0),
+    ("simulator, 256 arms / PyBullet", "simulator_numba_256", "pybullet", 2.0),
+)
+
+
+# -- timing ---------------------------------------------------------------------------------------
+def _rate(step: Callable[[], int], seconds: float) -> float:
+    """Units per second of ``step`` (which returns the units it did), called for ``seconds``."""
+    done = 0
+    started = time.perf_counter()
+    while True:
+        done += step()
+        elapsed = time.perf_counter() - started
+        if elapsed >= seconds:
+            return done / elapsed
+
+
+class _SimCase:
+    """``BatchSim.step`` of ``batch`` arms with restarts: arm control-steps per call."""
+
+    def __init__(self, scene: Scene, backend: str, batch: int) -> None:
+        self.label = f"simulator_{backend}_{batch}"
+        self.sim = sim = BatchSim(scene, batch, "torque", backend=backend)
+        self.sampler = StartSampler(sim, [np.random.default_rng([7, k]) for k in range(batch)])
+        self.sampler.reset(np.arange(batch))
+        rng = np.random.default_rng(1)
+        self.actions = rng.uniform(-TORQUE_RANGE, TORQUE_RANGE, (64, batch, sim.n))
+        self.k = 0
+        self.info = {"backend": backend, "batch": batch}
+
+    def __call__(self) -> int:
+        result = self.sim.step(self.actions[self.k % 64])
+        self.k += 1
+        done = result.terminated | result.truncated
+        if done.any():
+            self.sampler.reset(np.flatnonzero(done))
+        return self.sim.batch
+
+
+class _TrainCase:
+    """``Trainer.run_cycle`` of one experiment: agent control-steps per cycle."""
+
+    def __init__(self, scene: Scene, experiment: str, lanes: int) -> None:
+        self.label = f"training_{experiment}_{lanes}"
+        trials = TRAIN_TRIALS.get(lanes, 8)
+        self.trainer = Trainer(preset(experiment, seeds=lanes, trials=trials), scene)
+        self.info = {"experiment": experiment, "lanes": lanes, "trials_per_cycle": trials}
+
+    def __call__(self) -> int:
+        before = self.trainer.total_steps
+        self.trainer.run_cycle()
+        return self.trainer.total_steps - before
+
+
+class _ReacherCase:
+    """Gymnasium ``Reacher-v5`` stepped alone: env steps per call."""
+
+    label = "reacher"
+
+    def __init__(self) -> None:
+        import gymnasium
+
+        self.env = env = gymnasium.make("Reacher-v5")
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        self.actions = [env.action_space.sample() for _ in range(4096)]
+        self.k = 0
+        unwrapped = env.unwrapped
+        self.info = {
+            "unit": "env steps/s",
+            "frame_skip": int(unwrapped.frame_skip),
+            "timestep": float(unwrapped.model.opt.timestep),
+            "versions": _versions("gymnasium", "mujoco"),
+        }
+
+    def __call__(self) -> int:
+        _, _, terminated, truncated, _ = self.env.step(self.actions[self.k % 4096])
+        self.k += 1
+        if terminated or truncated:
+            self.env.reset()
+        return 1
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class _BulletCase:
+    """PyBullet stepping the scene's URDF with torque control: ``stepSimulation`` calls
+    per call (one armrl control step)."""
+
+    label = "pybullet"
+
+    def __init__(self, scene: Scene) -> None:
+        from armrl.crosscheck import Perturbation, _Bullet
+
+        cfg = scene.config.sim
+        self.bullet = _Bullet(scene.arm.path, scene.arm, cfg.dt, cfg.gravity, Perturbation())
+        self.substeps, self.max_steps = cfg.substeps, cfg.max_steps
+        rng = np.random.default_rng(2)
+        n = scene.arm.n_joints
+        self.torques = rng.uniform(-TORQUE_RANGE, TORQUE_RANGE, (64, n)).tolist()
+        self.starts = rng.uniform(scene.arm.lower, scene.arm.upper, (64, n))
+        self.k = 0
+        p = self.bullet.p
+        self.info = {
+            "unit": "arm control-steps/s (one = sim.substeps stepSimulation calls)",
+            "substeps": self.substeps,
+            "obstacles": 0,
+            "versions": _versions("pybullet"),
+        }
+        self._call = (p.setJointMotorControlArray, p.stepSimulation, p.TORQUE_CONTROL)
+
+    def __call__(self) -> int:
+        set_torques, step, mode = self._call
+        b = self.bullet
+        if self.k % self.max_steps == 0:  # a new trial
+            b.set_state(self.starts[(self.k // self.max_steps) % 64])
+        for s in range(self.substeps):
+            tau = self.torques[(self.k + s) % 64]
+            set_torques(b.body, b.movable, mode, forces=tau, physicsClientId=b.client)
+            step(physicsClientId=b.client)
+        self.k += 1
+        return self.substeps
+
+    def close(self) -> None:
+        self.bullet.close()
+
+
+# -- the run --------------------------------------------------------------------------------------
+def _versions(*names: str) -> dict[str, str]:
+    out = {}
+    for name in names:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def machine() -> dict:
+    """The machine and software the figures were measured on."""
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    return {
+        "nproc": os.cpu_count(),
+        "cpu": cpu,
+        "python": platform.python_version(),
+        "versions": _versions("numpy", "numba", "pin", "gymnasium", "mujoco", "pybullet"),
+    }
+
+
+def _loadavg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def run_bench(
+    quick: bool = False,
+    seconds: float | None = None,
+    rounds: int | None = None,
+    scene: Scene | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict:
+    """Measure everything of the module docstring and return it as a JSON-ready dict.
+
+    Parameters
+    ----------
+    quick
+        Short measurements (0.15 s, one round) instead of 1 s in three rounds.
+    seconds, rounds
+        Override the duration of each measurement and the number of rounds.
+    scene
+        The scene (default: the packaged paper scene).
+    log
+        Receives a line per measurement (progress).
+
+    Returns
+    -------
+    dict
+        ``machine``, ``settings``, ``simulator``, ``training`` and ``peers`` (rates),
+        ``ratios`` (every armrl rate over every peer's), ``targets`` and ``memory``.
+    """
+    seconds = seconds if seconds is not None else (0.15 if quick else 1.0)
+    rounds = rounds if rounds is not None else (1 if quick else 3)
+    log = log or (lambda line: None)
+    scene = scene or load_scene()
+    load_before = _loadavg()
+    cases: list = [_SimCase(scene, b, n) for b in BACKENDS for n in SIM_BATCHES]
+    cases += [_TrainCase(scene, e, n) for e in EXPERIMENTS for n in TRAIN_LANES]
+    peers: dict[str, dict] = {}
+    for name, make in (("reacher", _ReacherCase), ("pybullet", lambda: _BulletCase(scene))):
+        try:
+            cases.append(make())
+        except Exception as exc:  # a peer that is not installed or fails to start
+            peers[name] = {"skipped": f"{type(exc).__name__}: {exc}"}
+            log(f"{name}: skipped ({type(exc).__name__}: {exc})")
+    for case in cases:  # warm-up: numba compilation, caches, first allocations
+        _rate(case, min(seconds, 0.1))
+    best: dict[str, float] = {}
+    for r in range(rounds):
+        for case in cases:
+            rate = _rate(case, seconds)
+            best[case.label] = max(best.get(case.label, 0.0), rate)
+            log(f"round {r + 1}/{rounds}  {case.label:28s} {rate:12.0f}/s")
+    for case in cases:
+        if hasattr(case, "close"):
+            case.close()
+    simulator = [
+        {**c.info, "rate": best[c.label], "unit": "arm control-steps/s"}
+        for c in cases
+        if isinstance(c, _SimCase)
+    ]
+    training = [
+        {**c.info, "rate": best[c.label], "unit": "agent control-steps/s, summed over lanes"}
+        for c in cases
+        if isinstance(c, _TrainCase)
+    ]
+    for c in cases:
+        if isinstance(c, _ReacherCase):
+            peers["reacher"] = {**c.info, "rate": best[c.label]}
+        elif isinstance(c, _BulletCase):
+            raw = best[c.label]
+            peers["pybullet"] = {**c.info, "rate": raw / c.substeps, "step_simulation_rate": raw}
+    result = {
+        "machine": machine(),
+        "settings": {
+            "quick": quick,
+            "seconds": seconds,
+            "rounds": rounds,
+            "scene": scene.config.name,
+            "dt": scene.config.sim.dt,
+            "substeps": scene.config.sim.substeps,
+            "loadavg_before": load_before,
+            "loadavg_after": _loadavg(),
+        },
+        "simulator": simulator,
+        "training": training,
+        "peers": peers,
+    }
+    result["ratios"] = ratios(result)
+    result["targets"] = targets(result)
+    result["memory"] = memory(scene)
+    return result
+
+
+def _rates(result: dict) -> dict[str, float]:
+    """Every armrl rate by key: ``simulator_<backend>_<B>``, ``training_<exp>_<lanes>``
+    and ``training_<lanes>`` (the slowest experiment)."""
+    out = {f"simulator_{s['backend']}_{s['batch']}": s["rate"] for s in result["simulator"]}
+    for t in result["training"]:
+        out[f"training_{t['experiment']}_{t['lanes']}"] = t["rate"]
+    for lanes in sorted({t["lanes"] for t in result["training"]}):
+        out[f"training_{lanes}"] = min(t["rate"] for t in result["training"] if t["lanes"] == lanes)
+    return out
+
+
+def ratios(result: dict) -> dict[str, dict[str, float | None]]:
+    """``{armrl key: {peer: armrl rate / peer rate}}`` (``None`` for a skipped peer)."""
+    peers = {name: p.get("rate") for name, p in result["peers"].items()}
+    return {
+        key: {name: (rate / peer if peer else None) for name, peer in peers.items()}
+        for key, rate in _rates(result).items()
+    }
+
+
+def targets(result: dict) -> list[dict]:
+    """The issue's targets: measured ratio, minimum, met (``None`` if a peer is missing)."""
+    rows = []
+    for name, key, peer, minimum in TARGETS:
+        value = result["ratios"].get(key, {}).get(peer)
+        met = None if value is None else bool(value >= minimum)
+        rows.append(
+            {"name": name, "key": key, "peer": peer, "ratio": value, "minimum": minimum, "met": met}
+        )
+    return rows
+
+
+def memory(scene: Scene) -> list[dict]:
+    """Bytes per agent (weights and eligibility queue) of each experiment against Table 1."""
+    rows = []
+    for name in EXPERIMENTS:
+        agent = make_agent(preset(name).agent, scene.arm.lower, scene.arm.upper, np.arange(1))
+        paper = TABLE1_MEMORY_K[agent.kind] * 1024
+        rows.append(
+            {
+                "experiment": name,
+                "bytes": agent.memory_bytes,
+                "table1_bytes": paper,
+                "fraction_of_table1": agent.memory_bytes / paper,
+            }
+        )
+    return rows
+
+
+def format_table(result: dict) -> str:
+    """The result as the plain-text table ``armrl bench`` prints."""
+    m, st = result["machine"], result["settings"]
+    v = m["versions"]
+    lines = [
+        f"armrl bench on {m['nproc']} x {m['cpu']}, Python {m['python']}, numpy "
+        f"{v['numpy']}, numba {v['numba']}, pin {v['pin']}",
+        f"scene {st['scene']}: dt {st['dt']} s x {st['substeps']} substeps per control step; "
+        f"{st['rounds']} round(s) of {st['seconds']} s, best kept; load average "
+        f"{st['loadavg_before']} -> {st['loadavg_after']}",
+        "",
+    ]
+    peers = result["peers"]
+    names = [p for p in ("reacher", "pybullet") if p in peers]
+    head = f"{'measurement':34s}{'rate /s':>13s}" + "".join(f"{'/ ' + p:>12s}" for p in names)
+    ratio = result["ratios"]
+
+    def row(label: str, key: str, rate: float) -> str:
+        cells = "".join(
+            f"{ratio[key][p]:11.2f}x" if ratio[key].get(p) is not None else f"{'-':>12s}"
+            for p in names
+        )
+        return f"{label:34s}{rate:13,.0f}{cells}"
+
+    lines += ["Simulator (arm control-steps/s, summed over the batch)", head]
+    for s in result["simulator"]:
+        key = f"simulator_{s['backend']}_{s['batch']}"
+        lines.append(row(f"  {s['backend']:9s} B = {s['batch']}", key, s["rate"]))
+    lines += ["", "Training (agent control-steps/s, summed over lanes)", head]
+    for t in result["training"]:
+        key = f"training_{t['experiment']}_{t['lanes']}"
+        lanes = f"{t['lanes']} lane" + ("s" if t["lanes"] > 1 else "")
+        lines.append(row(f"  {t['experiment']:9s} {lanes}", key, t["rate"]))
+    lines += ["", "Peers"]
+    if "reacher" in peers and "rate" in peers["reacher"]:
+        lines.append(
+            f"  {'Reacher-v5 (MuJoCo), env only':32s}{peers['reacher']['rate']:13,.0f}  env steps/s"
+        )
+    if "pybullet" in peers and "rate" in peers["pybullet"]:
+        pb = peers["pybullet"]
+        lines.append(
+            f"  {'PyBullet, same URDF, torque':32s}{pb['rate']:13,.0f}  arm control-"
+            f"steps/s ({pb['step_simulation_rate']:,.0f} stepSimulation/s)"
+        )
+    for name, p in peers.items():
+        if "skipped" in p:
+            lines.append(f"  {name}: skipped ({p['skipped']})")
+    lines += ["", "Targets"]
+    for t in result["targets"]:
+        if t["ratio"] is None:
+            lines.append(f"  {t['name']:34s}     -  (>= {t['minimum']:g}x)  peer skipped")
+            continue
+        verdict = "met" if t["met"] else f"MISSED by {t['minimum'] / t['ratio']:.2f}x"
+        lines.append(f"  {t['name']:34s}{t['ratio']:8.2f}x  (>= {t['minimum']:g}x)  {verdict}")
+    lines += ["", "Memory per agent (weights + eligibility queue)"]
+    for mem in result["memory"]:
+        lines.append(
+            f"  {mem['experiment']:9s}{mem['bytes']:>11,d} B  = {mem['bytes'] / 1024:7.0f}K"
+            f"  Table 1: {mem['table1_bytes'] // 1024}K  "
+            f"({100 * mem['fraction_of_table1']:.0f} %)"
+        )
+    return "\n".join(lines)
+
+
+def main_bench(quick: bool, as_json: bool) -> int:
+    """``armrl bench``: run, print the table (or JSON); progress goes to standard error."""
+    import json
+
+    def log(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    result = run_bench(quick=quick, log=log)
+    print(json.dumps(result, indent=2) if as_json else format_table(result))
+    return 0

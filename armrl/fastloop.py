@@ -1,0 +1,390 @@
+"""The training and evaluation loops compiled whole: the fast path of
+:meth:`armrl.experiment.Trainer.run_cycle` and :func:`armrl.experiment.evaluate`.
+
+The loop of :func:`armrl.experiment.step_loop` makes, per control step, a dozen
+calls from Python (observation, act, step, learn, tally, restarts), each a numba
+kernel or a numpy operation whose call overhead (1-20 microseconds) exceeds the
+work it does for a few lanes.  Here one kernel call runs every lane for many
+control steps.  Each step is the same sequence on the same arrays with the same
+per-lane kernels (:func:`armrl.agents.ahc_act_lane`, :func:`armrl.cmac.tile_lane`,
+:func:`armrl.fastsim.step_lanes`, ...), so the results are bit for bit those of the
+Python loop (``tests/test_fastloop.py``):
+
+1. every active lane observes, codes its state and acts;
+2. the active lanes' actions are checked (``ValueError`` on NaN or infinity) and
+   the active lanes take one control step;
+3. every active lane learns from the transition (training only), tallies it,
+   stops when it has done its trials, and otherwise, at the end of a trial, moves
+   to its next pre-drawn start (training adds the critic's value there to
+   ``v_start``).
+
+The kernels allocate nothing (:func:`run_lanes` hands them their scratch arrays) and
+are compiled without numba's reference counting (``_nrt=False``): with it, the
+atomic increments and decrements of array references passed between the inlined
+per-lane functions took a third of the time (``perf``; see ``docs/performance.md``).
+
+Lanes that have finished their trials are neither simulated nor acted for.
+Without a callback the kernel runs the lanes one after the other, each as far as
+it goes (lanes are independent, so the order changes nothing but the cache: one
+lane's weights stay in it); with an ``on_step`` callback it runs them in lockstep
+for ``every`` steps, so that the callback sees the batch as the Python loop would.
+A lane stops when it has done its trials, or when it needs a new start and has used
+up its block of starts: those are drawn by numpy generators, so
+:meth:`armrl.sim.StartSampler.reset` refills the block (once per 64 trials of a
+lane) and :func:`run_lanes` calls the kernel again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+
+from armrl import agents, cmac, fastsim
+from armrl import sim as _sim
+from armrl.agents import (
+    AHCAgent,
+    QAgent,
+    ahc_act_lane,
+    ahc_learn_lane,
+    ahc_value_lane,
+    q_act_lane,
+    q_learn_lane,
+    q_value_lane,
+)
+from armrl.cmac import tile_lane
+from armrl.fastsim import check_actions, step_lanes, step_outputs, workspace
+from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
+
+# counts[:, k] of a cycle, as armrl.experiment.tally keeps them
+STEPS, SUCCESSES, COLLISIONS, JOINT_LIMITS, TIMEOUTS, BLOWUPS, COLLISION_REWARD = range(7)
+
+
+@nb.njit(cache=True, inline="always")
+def tally_lane(b, event, reward, done, trials, counts):  # pragma: no cover
+    """Add one control step of lane ``b`` (its ``event``, ``reward`` and whether the trial
+    ended) to the cycle counters ``counts`` ``(B, 7)`` and ``trials`` ``(B,)``."""
+    counts[b, STEPS] += 1
+    if done:
+        trials[b] += 1
+        if event == GOAL:
+            counts[b, SUCCESSES] += 1
+        elif event == COLLISION or event == JOINT_LIMIT:
+            counts[b, COLLISIONS if event == COLLISION else JOINT_LIMITS] += 1
+            counts[b, COLLISION_REWARD] += reward
+        elif event == TIMEOUT:
+            counts[b, TIMEOUTS] += 1
+        elif event == BLOWUP:
+            counts[b, BLOWUPS] += 1
+
+
+@nb.njit(cache=True, inline="always")
+def _any(a):  # pragma: no cover
+    """``a.any()`` for a 1-D bool array, written out (the kernels below run without NRT)."""
+    for i in range(a.shape[0]):
+        if a[i]:
+            return True
+    return False
+
+
+@nb.njit(cache=True, inline="always")
+def _observe(q, dq, b, x):  # pragma: no cover
+    """``x[b] = [q_1, dq_1, q_2, dq_2, ...]``: :meth:`armrl.sim.BatchSim.observation`."""
+    for j in range(q.shape[1]):
+        x[b, 2 * j] = q[b, j]
+        x[b, 2 * j + 1] = dq[b, j]
+
+
+@nb.njit(cache=True, inline="always")
+def _end_step(b, done, out, loop, q, dq, steps):  # pragma: no cover
+    """Tally lane ``b``'s step, retire the lane after its last trial, restart it after the
+    end of a trial; True if it was put at a new start (``pending`` set instead when its
+    block of starts is used up)."""
+    reward, event = out[0], out[1]
+    active, pending, trials, counts, v_start, target, starts, pos = loop
+    tally_lane(b, event[b], reward[b], done, trials, counts)
+    if trials[b] >= target:
+        active[b] = False
+        return False
+    if not done:
+        return False
+    if pos[b] >= starts.shape[1]:
+        pending[b] = True
+        return False
+    for j in range(q.shape[1]):  # StartSampler.reset and BatchSim.set_state
+        q[b, j] = starts[b, pos[b], j]
+        dq[b, j] = 0.0
+    steps[b] = 0
+    pos[b] += 1
+    return True
+
+
+@nb.njit(cache=True, _nrt=False)
+def ahc_steps(
+    sim, coder, agent, loop, scratch, learn, greedy, lane_major, max_steps
+):  # pragma: no cover
+    """Up to ``max_steps`` control steps of every active lane with AHC learners.
+
+    ``sim`` is :meth:`armrl.sim.BatchSim.kernel_args`, ``coder``
+    :meth:`armrl.cmac.TileCoder.kernel_args`, ``agent`` :meth:`AHCAgent.kernel_args` and
+    ``loop`` ``(active, pending, trials, counts, v_start, target, starts, pos)`` (see
+    :func:`run_lanes`) and ``scratch`` :func:`_scratch`.  ``learn``: train (else only
+    act, with ``greedy`` actions if asked).  ``lane_major``: run each lane in turn as
+    far as it goes (until it has done its trials or needs new starts), which keeps its
+    weights in the cache; else all lanes in lockstep, returning after a step in which
+    a lane needs new starts.  Returns the number of steps taken (the most of any lane).
+    """
+    q, dq, steps, bound, par, body, limits, cyl, obs = sim
+    w, idx, idx_next, v, a, mu, sigma, side, rng, q_idx, q_extra, q_len = agent[:12]
+    lo, hi, alpha, beta, gamma, lam = agent[12:]
+    active, pending, v_start = loop[0], loop[1], loop[4]
+    nb_lanes, n = q.shape
+    x, action, ws, out, qrow, prob, delta, running = scratch
+    terminated, truncated = out[2], out[3]
+    taken = 0
+    for group in range(nb_lanes if lane_major else 1):
+        first, last = (group, group + 1) if lane_major else (0, nb_lanes)
+        for b in range(nb_lanes):
+            running[b] = active[b] and first <= b < last
+        group_steps = 0
+        while group_steps < max_steps and _any(running):
+            for b in range(first, last):
+                if running[b]:
+                    _observe(q, dq, b, x)
+                    tile_lane(x, b, coder, idx)
+                    ahc_act_lane(w, idx, lo, hi, greedy, rng, v, a, mu, sigma, side, b)
+                    for j in range(n):
+                        action[b, j] = a[b, j]
+            check_actions(action, running)
+            step_lanes(q, dq, steps, action, running, bound, par, body, limits, cyl, obs, ws, out)
+            for b in range(first, last):
+                if not running[b]:
+                    continue
+                done = terminated[b] or truncated[b]
+                if learn:
+                    _observe(q, dq, b, x)
+                    tile_lane(x, b, coder, idx_next)
+                    ahc_learn_lane(
+                        w,
+                        idx,
+                        idx_next,
+                        v,
+                        a,
+                        mu,
+                        sigma,
+                        side,
+                        out[0][b],
+                        terminated[b],
+                        done,
+                        q_idx,
+                        q_extra,
+                        q_len,
+                        alpha,
+                        beta,
+                        gamma,
+                        lam,
+                        b,
+                    )
+                if _end_step(b, done, out, loop, q, dq, steps) and learn:
+                    _observe(q, dq, b, x)
+                    tile_lane(x, b, coder, idx)
+                    v_start[b] += ahc_value_lane(w, idx, b)
+                running[b] = active[b] and not pending[b]
+            group_steps += 1
+            if not lane_major and _any(pending):
+                break  # lockstep: the lanes wait for the refill together
+        taken = max(taken, group_steps)
+    return taken
+
+
+@nb.njit(cache=True, _nrt=False)
+def q_steps(
+    sim, coder, agent, loop, scratch, learn, greedy, lane_major, max_steps
+):  # pragma: no cover
+    """:func:`ahc_steps` for Q learners; ``agent`` is :meth:`QAgent.kernel_args`."""
+    q, dq, steps, bound, par, body, limits, cyl, obs = sim
+    w, idx, idx_next, choice, qsel, rng, actions, q_idx, q_act_, q_len = agent[:10]
+    temperature, beta, gamma, lam, nf = agent[10:]
+    active, pending, v_start = loop[0], loop[1], loop[4]
+    nb_lanes, n = q.shape
+    x, action, ws, out, qrow, prob, delta, running = scratch
+    terminated, truncated = out[2], out[3]
+    taken = 0
+    for group in range(nb_lanes if lane_major else 1):
+        first, last = (group, group + 1) if lane_major else (0, nb_lanes)
+        for b in range(nb_lanes):
+            running[b] = active[b] and first <= b < last
+        group_steps = 0
+        while group_steps < max_steps and _any(running):
+            for b in range(first, last):
+                if running[b]:
+                    _observe(q, dq, b, x)
+                    tile_lane(x, b, coder, idx)
+                    q_act_lane(w, idx, temperature, greedy, rng, choice, qsel, qrow, prob, b)
+                    for j in range(n):
+                        action[b, j] = actions[choice[b, j]]
+            check_actions(action, running)
+            step_lanes(q, dq, steps, action, running, bound, par, body, limits, cyl, obs, ws, out)
+            for b in range(first, last):
+                if not running[b]:
+                    continue
+                done = terminated[b] or truncated[b]
+                if learn:
+                    _observe(q, dq, b, x)
+                    tile_lane(x, b, coder, idx_next)
+                    q_learn_lane(
+                        w,
+                        idx,
+                        idx_next,
+                        choice,
+                        qsel,
+                        out[0][b],
+                        terminated[b],
+                        done,
+                        q_idx,
+                        q_act_,
+                        q_len,
+                        beta,
+                        gamma,
+                        lam,
+                        delta,
+                        qrow,
+                        b,
+                    )
+                if _end_step(b, done, out, loop, q, dq, steps) and learn:
+                    _observe(q, dq, b, x)
+                    tile_lane(x, b, coder, idx)
+                    v_start[b] += q_value_lane(w, idx, nf, b)
+                running[b] = active[b] and not pending[b]
+            group_steps += 1
+            if not lane_major and _any(pending):
+                break  # lockstep: the lanes wait for the refill together
+        taken = max(taken, group_steps)
+    return taken
+
+
+def _scratch(sim: BatchSim, agent: AHCAgent | QAgent) -> tuple:
+    """``(x, action, workspace, step outputs, qrow, prob, delta, running)``: what the
+    kernels would otherwise allocate."""
+    b, n = sim.batch, sim.n
+    count = len(agent.actions) if isinstance(agent, QAgent) else 1
+    return (
+        np.empty((b, 2 * n)),  # observations
+        np.zeros((b, n)),  # actions
+        workspace(n),
+        step_outputs(b),
+        np.empty(count),  # Q values of one joint
+        np.empty(count),  # Boltzmann weights
+        np.empty((b, n)),  # TD errors (Q)
+        np.zeros(b, dtype=bool),  # the lanes being stepped
+    )
+
+
+def _drop_stale_cache() -> None:
+    """Delete this module's numba cache if the modules its kernels inline have changed.
+
+    numba keys a cached function on its own source file only, but the kernels here are
+    compiled with code inlined from :mod:`armrl.agents`, :mod:`armrl.cmac`,
+    :mod:`armrl.fastsim` and :mod:`armrl.sim`: after an edit there, the cache would
+    silently run the old code.  A digest of those files is kept beside the cache.
+    """
+    try:
+        cache_dir = Path(ahc_steps._cache._cache_path)  # numba internals: best effort
+        digest = hashlib.sha256()
+        for module in (agents, cmac, fastsim, _sim):
+            digest.update(Path(module.__file__).read_bytes())
+        stamp = cache_dir / "fastloop.dependencies"
+        if stamp.is_file() and stamp.read_text() == digest.hexdigest():
+            return
+        for path in cache_dir.glob("fastloop.*.nb[ic]"):
+            path.unlink(missing_ok=True)
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except (AttributeError, OSError):
+        pass
+
+
+_drop_stale_cache()
+
+
+def supported(sim: BatchSim, agent) -> bool:
+    """Whether :func:`run_lanes` can run this simulator and agent (the numba backend and
+    armrl's own learners); otherwise use :func:`armrl.experiment.step_loop`."""
+    return sim._fast is not None and type(agent) in (AHCAgent, QAgent)
+
+
+def run_lanes(
+    sim: BatchSim,
+    sampler: StartSampler,
+    agent: AHCAgent | QAgent,
+    active: np.ndarray,
+    trials: np.ndarray,
+    counts: np.ndarray,
+    target: int,
+    v_start: np.ndarray | None = None,
+    greedy: bool = False,
+    on_step: Callable[[int, int], None] | None = None,
+    every: int = 1,
+) -> None:
+    """Run the active lanes until each has ended ``target`` trials, in place.
+
+    The lanes must stand at their trials' starts.  Exactly what
+    :func:`armrl.experiment.step_loop` does with the same arguments (see the module
+    docstring), in one kernel call per block of starts or, with ``on_step``, per
+    ``every`` steps.
+
+    Parameters
+    ----------
+    sim, sampler, agent
+        The batch, its start sampler and the learners (:func:`supported`).
+    active
+        ``(B,)`` bool: lanes still running; cleared as lanes finish.
+    trials, counts
+        ``(B,)`` int64 trials ended and ``(B, 7)`` float64 counters (:func:`tally_lane`).
+    target
+        Trials per lane.
+    v_start
+        ``(B,)`` float64 sums of the critic's value at each new start: train (learn);
+        ``None``: only act.
+    greedy
+        Act greedily (when not training).
+    on_step
+        Called with the totals of trials and successes after every ``every`` control
+        steps and after the last one.  If it returns a positive integer ``k``, the next
+        call comes after ``k`` steps instead (a live view asks for 1 while it records).
+    every
+        Control steps between calls of ``on_step`` (1: every step).
+    """
+    learn = v_start is not None
+    if v_start is None:
+        v_start = np.zeros(sim.batch)
+    pending = np.zeros(sim.batch, dtype=bool)
+    starts, pos = sampler.buffers()
+    loop = (active, pending, trials, counts, v_start, int(target), starts, pos)
+    kernel = ahc_steps if isinstance(agent, AHCAgent) else q_steps
+    args = (sim.kernel_args(), agent.coder.kernel_args(), agent.kernel_args(), loop,
+            _scratch(sim, agent))  # fmt: skip
+    chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
+    since = 0  # steps since on_step was last called
+    while active.any():
+        since += kernel(*args, learn, greedy, on_step is None, chunk - since)
+        if pending.any():
+            lanes = np.flatnonzero(pending)
+            pending[lanes] = False
+            sampler.reset(lanes)
+            if learn:
+                v_start[lanes] += agent.value(sim.observation())[lanes]
+        if on_step is not None and (since >= chunk or not active.any()):
+            chunk = next_call(on_step(int(trials.sum()), int(counts[:, SUCCESSES].sum())), every)
+            since = 0
+
+
+def next_call(answer, every: int) -> int:
+    """Control steps until the next ``on_step`` call: the callback's answer if it is a
+    positive integer (it asked), else ``every``."""
+    if isinstance(answer, (int, np.integer)) and not isinstance(answer, bool) and answer >= 1:
+        return int(answer)
+    return max(int(every), 1)

@@ -1,0 +1,130 @@
+"""Tests of ``armrl bench``: the shape and consistency of its output, never its speed.
+
+Benchmarks are not tests: nothing here asserts a rate.  ``armrl bench --quick --json``
+must print every measurement with a positive rate, ratios that are the quotients of
+the rates they name, targets that follow from the ratios, the memory per agent
+against Table 1, and, when a peer is not installed, say so instead of failing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+
+import pytest
+
+from armrl import bench
+from armrl.cli import main
+from armrl.experiment import EXPERIMENTS
+from armrl.sim import BACKENDS
+
+
+@pytest.fixture(scope="module")
+def result() -> dict:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["bench", "--quick", "--json"]) == 0
+    return json.loads(out.getvalue())
+
+
+pytestmark = pytest.mark.slow
+
+
+def test_keys_and_settings(result):
+    assert set(result) == {
+        "machine",
+        "settings",
+        "simulator",
+        "training",
+        "peers",
+        "ratios",
+        "targets",
+        "memory",
+    }
+    assert result["machine"]["nproc"] >= 1 and result["machine"]["cpu"]
+    for name in ("numpy", "numba", "pin"):
+        assert result["machine"]["versions"][name] != "not installed"
+    settings = result["settings"]
+    assert settings["quick"] is True and settings["rounds"] == 1 and settings["seconds"] > 0
+    assert settings["substeps"] >= 1 and settings["dt"] > 0
+
+
+def test_every_measurement_has_a_positive_rate(result):
+    sims = {(s["backend"], s["batch"]) for s in result["simulator"]}
+    assert sims == {(b, n) for b in BACKENDS for n in bench.SIM_BATCHES}
+    trains = {(t["experiment"], t["lanes"]) for t in result["training"]}
+    assert trains == {(e, n) for e in EXPERIMENTS for n in bench.TRAIN_LANES}
+    for row in result["simulator"] + result["training"]:
+        assert math.isfinite(row["rate"]) and row["rate"] > 0, row
+    assert set(result["peers"]) == {"reacher", "pybullet"}
+    for name, peer in result["peers"].items():
+        if "skipped" in peer:  # not installed here: said so, not measured
+            assert "rate" not in peer and peer["skipped"], name
+        else:
+            assert peer["rate"] > 0, name
+    pybullet = result["peers"]["pybullet"]
+    if "rate" in pybullet:  # the convention: one arm control step = substeps stepSimulation
+        substeps = result["settings"]["substeps"]
+        assert pybullet["step_simulation_rate"] == pytest.approx(pybullet["rate"] * substeps)
+
+
+def test_ratios_are_the_quotients_of_the_rates(result):
+    rates = {f"simulator_{s['backend']}_{s['batch']}": s["rate"] for s in result["simulator"]}
+    rates |= {f"training_{t['experiment']}_{t['lanes']}": t["rate"] for t in result["training"]}
+    for lanes in bench.TRAIN_LANES:
+        rates[f"training_{lanes}"] = min(
+            t["rate"] for t in result["training"] if t["lanes"] == lanes
+        )
+    assert set(result["ratios"]) == set(rates)
+    for key, by_peer in result["ratios"].items():
+        assert set(by_peer) == set(result["peers"])
+        for name, ratio in by_peer.items():
+            peer = result["peers"][name]
+            if "skipped" in peer:
+                assert ratio is None
+            else:
+                assert ratio == pytest.approx(rates[key] / peer["rate"], rel=1e-12)
+    assert len(result["targets"]) == len(bench.TARGETS)
+    for target in result["targets"]:
+        ratio = result["ratios"][target["key"]][target["peer"]]
+        assert target["ratio"] == ratio
+        assert target["met"] == (None if ratio is None else ratio >= target["minimum"])
+
+
+def test_memory_against_table1(result):
+    rows = {m["experiment"]: m for m in result["memory"]}
+    assert set(rows) == set(EXPERIMENTS)
+    # docs/learning.md: 282,808 B per AHC agent and 1,242,264 B per Q agent (float32)
+    assert rows["ahc-pos"]["bytes"] == rows["ahc-tor"]["bytes"] == 282_808
+    assert rows["q-pos"]["bytes"] == rows["q-tor"]["bytes"] == 1_242_264
+    assert rows["ahc-pos"]["table1_bytes"] == 672 * 1024
+    assert rows["q-pos"]["table1_bytes"] == 2048 * 1024
+    for m in rows.values():
+        assert m["fraction_of_table1"] == pytest.approx(m["bytes"] / m["table1_bytes"])
+
+
+def test_the_table_names_every_measurement(result):
+    text = bench.format_table(result)
+    for line in ("Simulator", "Training", "Peers", "Targets", "Memory per agent"):
+        assert line in text
+    for experiment in EXPERIMENTS:
+        assert experiment in text
+    for target in result["targets"]:
+        assert target["name"] in text
+
+
+def test_a_missing_peer_is_skipped_with_a_message(monkeypatch):
+    class Missing:
+        def __init__(self) -> None:
+            raise ImportError("No module named 'gymnasium.envs.mujoco' (test)")
+
+    monkeypatch.setattr(bench, "_ReacherCase", Missing)
+    lines: list[str] = []
+    out = bench.run_bench(quick=True, seconds=0.01, log=lines.append)
+    assert "No module named" in out["peers"]["reacher"]["skipped"]
+    assert any("reacher: skipped" in line for line in lines)
+    assert all(r["reacher"] is None for r in out["ratios"].values())
+    assert "reacher: skipped" in bench.format_table(out)
+    assert "peer skipped" in bench.format_table(out)

@@ -1,0 +1,191 @@
+"""Tests of the compiled training and evaluation loop (:mod:`armrl.fastloop`).
+
+The fused kernels must give bit for bit what the Python loop
+(:func:`armrl.experiment.step_loop`, one ``act``/``step``/``learn`` round trip per
+control step) gives: the metric rows, the learners' weights, queues and random
+streams, and the start samplers' buffers, for all four experiments, several lanes,
+the two-link and the three-link (hashed CMAC) scenes, with and without an
+``on_step`` callback (called every step, every ``k`` steps, or when it asks), and in
+the greedy and exploring evaluations.  The Q agent's state value kernel is numpy's
+formula bit for bit, and the planar screening of start states gives the answers of
+coal and Pinocchio.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from armrl import fastloop
+from armrl.agents import AgentConfig, QAgent, make_agent
+from armrl.cmac import CMACConfig
+from armrl.experiment import EXPERIMENTS, Trainer, evaluate, preset
+from armrl.scene import data_path, load_scene
+
+
+@pytest.fixture(scope="module")
+def paper_scene():
+    return load_scene()
+
+
+@pytest.fixture(scope="module")
+def three_link_scene():
+    return load_scene(data_path("scenes", "three_link.toml"))
+
+
+def python_loop(monkeypatch) -> None:
+    monkeypatch.setattr(fastloop, "supported", lambda sim, agent: False)
+
+
+def trained(scene, name: str, cycles: int = 2, on_step=None, **overrides) -> Trainer:
+    cfg = preset(name, **{"trials": 40, "seeds": 3, "seed": 11, **overrides})
+    trainer = Trainer(cfg, scene)
+    for _ in range(cycles):
+        trainer.run_cycle(on_step)
+    return trainer
+
+
+def assert_same(a: Trainer, b: Trainer) -> None:
+    assert a.rows == b.rows
+    assert a.total_steps == b.total_steps
+    for key, value in a.agent.state().items():
+        np.testing.assert_array_equal(b.agent.state()[key], value, err_msg=key)
+    for key, value in a.sampler.state().items():
+        np.testing.assert_array_equal(b.sampler.state()[key], value, err_msg=key)
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_fused_training_equals_the_python_loop(paper_scene, monkeypatch, name):
+    fused = trained(paper_scene, name)
+    assert fastloop.supported(fused.sim, fused.agent)
+    # 3 lanes x 2 cycles x 40 trials: more than one block of 64 starts per lane
+    assert fused.sampler.state()["pos"].min() < 40
+    with monkeypatch.context() as m:
+        python_loop(m)
+        reference = trained(paper_scene, name)
+    assert_same(fused, reference)
+    assert sum(r["collisions"] + r["joint_limits"] for r in fused.rows) > 0
+
+
+@pytest.mark.parametrize("name", ["ahc-tor", "q-pos"])
+def test_fused_training_on_three_links(three_link_scene, monkeypatch, name):
+    fused = trained(three_link_scene, name, cycles=1, trials=25)
+    assert fused.agent.coder.hashed
+    with monkeypatch.context() as m:
+        python_loop(m)
+        reference = trained(three_link_scene, name, cycles=1, trials=25)
+    assert_same(fused, reference)
+
+
+@pytest.mark.parametrize("every", [1, 7])
+def test_on_step_hears_every_step_or_every_kth(paper_scene, monkeypatch, every):
+    def run() -> tuple[Trainer, list[tuple[int, int]]]:
+        calls: list[tuple[int, int]] = []
+        trainer = Trainer(preset("q-tor", trials=30, seeds=2, seed=4), paper_scene)
+        trainer.run_cycle(lambda trials, successes: calls.append((trials, successes)), every)
+        return trainer, calls
+
+    fused, fused_calls = run()
+    with monkeypatch.context() as m:
+        python_loop(m)
+        reference, calls = run()
+    assert_same(fused, reference)
+    # a call per `every` control steps of the longest lane, and one after the last step
+    longest = max(r["steps"] for r in fused.rows)
+    assert len(fused_calls) == -(-longest // every)
+    assert fused_calls == calls
+    assert fused_calls[-1][0] == 2 * 30
+    # and the callback does not change the training
+    assert_same(fused, trained(paper_scene, "q-tor", cycles=1, trials=30, seeds=2, seed=4))
+
+
+def test_on_step_answers_set_the_next_call(paper_scene, monkeypatch):
+    """A callback that answers ``k`` is called again ``k`` steps later (live views)."""
+
+    def run() -> tuple[Trainer, list[tuple[int, int]]]:
+        calls: list[tuple[int, int]] = []
+        answers = iter([1, 1, 5, None, 13, True, 0, 2] * 1000)
+
+        def on_step(trials: int, successes: int):
+            calls.append((trials, successes))
+            return next(answers)
+
+        trainer = Trainer(preset("ahc-tor", trials=30, seeds=3, seed=2), paper_scene)
+        trainer.run_cycle(on_step, every=3)
+        return trainer, calls
+
+    fused, fused_calls = run()
+    with monkeypatch.context() as m:
+        python_loop(m)
+        reference, calls = run()
+    assert_same(fused, reference)
+    assert fused_calls == calls and len(calls) > 10
+
+
+@pytest.mark.parametrize("name", ["ahc-pos", "q-tor"])
+@pytest.mark.parametrize("greedy", [False, True])
+def test_fused_evaluation_equals_the_python_loop(paper_scene, monkeypatch, name, greedy):
+    agent = trained(paper_scene, name, cycles=1).agent
+    control = preset(name).control
+    fused = evaluate(paper_scene, agent, control, 30, greedy=greedy, seed=3)
+    with monkeypatch.context() as m:
+        python_loop(m)
+        reference = evaluate(paper_scene, agent, control, 30, greedy=greedy, seed=3)
+    assert fused.keys() == reference.keys()
+    for key, value in fused.items():
+        np.testing.assert_array_equal(reference[key], value, err_msg=key)
+
+
+def test_non_finite_actions_raise_in_the_fused_loop(paper_scene):
+    trainer = Trainer(preset("ahc-tor", trials=5, seeds=2), paper_scene)
+    trainer.agent.weights[1, 1:] = np.nan  # lane 1's actor
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        trainer.run_cycle()
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+@pytest.mark.parametrize("joints", [1, 2, 3])
+def test_q_value_kernel_is_numpys_formula(dtype, joints):
+    config = AgentConfig(kind="q", actions=(-1.0, 0.0, 0.5, 1.0), cmac=CMACConfig(dtype=dtype))
+    lower, upper = np.full(joints, -2.0), np.full(joints, 2.0)
+    agent = make_agent(config, lower, upper, np.arange(6))
+    assert isinstance(agent, QAgent)
+    rng = np.random.default_rng(joints)
+    agent.weights[...] = rng.normal(0.0, 10.0 ** rng.uniform(-3, 1, agent.weights.shape))
+    obs = rng.uniform(-2.5, 2.5, (6, 2 * joints))
+    expected = agent.q_values(obs).max(axis=2).mean(axis=1)
+    got = agent.value(obs)
+    assert got.dtype == expected.dtype == np.dtype(dtype)
+    np.testing.assert_array_equal(got, expected)
+    agent.weights[2, 0, :, 1] = np.nan
+    nan_lane = agent.value(obs)
+    assert np.isnan(nan_lane[2]) and np.isnan(agent.q_values(obs).max(axis=2).mean(axis=1)[2])
+
+
+@pytest.mark.parametrize("scene_name", ["paper", "three_link"])
+def test_start_screening_equals_the_reference_checks(scene_name):
+    """The planar screening of start states answers as coal and Pinocchio do, also next
+    to contact and to the distance limit, where it defers to them."""
+    from armrl.sim import BatchSim, _start_ok, _start_ok_reference
+
+    scene = load_scene(data_path("scenes", f"{scene_name}.toml"))
+    sim = BatchSim(scene, 1)
+    arm, rng = scene.arm, np.random.default_rng(8)
+    far = 2 * scene.config.goal.tolerance
+    q = rng.uniform(arm.lower, arm.upper, (20000, arm.n_joints))
+    # and pairs bisected onto contact (planar answer), moved by +-1e-9 .. 1e-3 rad
+    checker = sim._fast.checker
+    free, hit = q[:4000], q[4000:8000]
+    keep = ~checker.any_collision(free) & checker.any_collision(hit)
+    free, hit = free[keep][:300], hit[keep][:300]
+    lo, hi = np.zeros(len(free)), np.ones(len(free))
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        touch = checker.any_collision(free + mid[:, None] * (hit - free))
+        hi, lo = np.where(touch, mid, hi), np.where(touch, lo, mid)
+    offsets = rng.choice([-1e-3, -1e-6, -1e-9, 0.0, 1e-9, 1e-6, 1e-3], len(free))
+    edge = free + np.clip(hi + offsets, 0, 1)[:, None] * (hit - free)
+    q = np.ascontiguousarray(np.vstack([q, edge]))
+    ok, unsure = sim._fast.screen_starts(q, scene.goal, far, 1e-4)
+    assert unsure[-len(edge) :].mean() > 0.5  # the bisected ones are left to the reference
+    np.testing.assert_array_equal(_start_ok(sim, q), _start_ok_reference(sim, q, far))
