@@ -1,0 +1,678 @@
+"""Tests of the meshcat viewer: :mod:`armrl.viewer`, ``armrl train --view`` and ``armrl view``.
+
+* In a real browser (Debian's headless ``chromium`` driven by ``playwright``;
+  these tests skip only where chromium is absent): the live page and the static
+  HTML page show the arm's visual geometry in the three.js scene, a screenshot
+  holds a plausible number of pixels of the URDF's orange, and the page makes no
+  request outside ``127.0.0.1`` (the static page none at all: it opens offline
+  from disk).  Frames streamed while training reach the page; closing the page
+  does not disturb training.  A three-link arm draws as well as the two-link one.
+* Safety: the server listens on ``127.0.0.1`` only; no server process is left
+  after ``armrl view --html`` and ``armrl train --view`` end, after SIGTERM,
+  Ctrl-C (SIGINT) and SIGKILL of a live ``armrl view``, or after
+  :meth:`Viewer.close`.
+* Training never fails because of the viewer: a killed or a stopped (SIGSTOP)
+  server switches the view off with one warning and training goes on.
+* Frames are throttled: their count is bounded by the wall time times ``fps``,
+  and by the wall time over ``draw cost / budget`` when drawing is slow.
+* The packed live frames are byte for byte what meshcat's own packer makes of
+  Pinocchio's placements.
+"""
+
+from __future__ import annotations
+
+import io
+import ipaddress
+import os
+import re
+import select
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+import pytest
+
+from armrl.cli import main
+from armrl.experiment import Trainer, preset
+from armrl.scene import load_scene, scene_from_table
+from armrl.sim import BatchSim
+from armrl.urdfgen import write_planar_arm
+from armrl.viewer import TrainingView, Trial, Viewer, ViewerError
+
+CHROMIUM = shutil.which("chromium") or (
+    "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
+)
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None,
+    reason="Debian's chromium is not installed (apt-get install chromium): browser tests skipped",
+)
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--use-gl=angle",
+    "--use-angle=gl-egl",
+    "--ignore-gpu-blocklist",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+VIEWPORT = {"width": 960, "height": 640}
+
+# How many meshes of the arm's visual geometry the page's three.js scene holds.
+ARM_MESHES_JS = """
+() => {
+  const v = window.viewer;
+  if (!v || !v.scene_tree) return -1;
+  let node = v.scene_tree;
+  for (const key of ["meshcat", "arm", "visuals"]) {
+    node = node.children[key];
+    if (!node) return 0;
+  }
+  let meshes = 0;
+  for (const name in node.children) {
+    const obj = node.children[name].children["<object>"];
+    if (obj && obj.object && obj.object.isMesh) meshes++;
+  }
+  return meshes;
+}
+"""
+SCENE_JS = """
+() => {
+  const scene = window.viewer.scene_tree.children["meshcat"].children["scene"];
+  const count = (node) => node ? Object.keys(node.children).length : 0;
+  const trail = scene.children["trail"];
+  const obj = trail && trail.children["<object>"] && trail.children["<object>"].object;
+  return {obstacles: count(scene.children["obstacles"]),
+          goal: !!scene.children["goal"],
+          trail: obj ? obj.type : null,
+          replays: count(scene.children["replay"])};
+}
+"""
+LINK_MATRIX_JS = """
+(name) => Array.from(window.viewer.scene_tree.children["meshcat"].children["arm"]
+    .children["visuals"].children[name].object.matrix.elements)
+"""
+TWO_FRAMES_JS = "() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))"
+
+
+# -- helpers -------------------------------------------------------------------------------------
+def server_pids(parent: int | None = None) -> list[int]:
+    """Running armrl meshcat servers (of client ``parent``, if given)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            args = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"armrl.viewer" not in args or b"--serve" not in args:
+            continue
+        if parent is not None:
+            if b"--parent" not in args:
+                continue
+            if args[args.index(b"--parent") + 1] != str(parent).encode():
+                continue
+        out.append(int(entry.name))
+    return out
+
+
+def _decode(address: str, v6: bool) -> tuple[str, int]:
+    host, port = address.split(":")
+    raw = bytes.fromhex(host)
+    if v6:  # four host-order 32-bit words
+        raw = b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4))
+    else:
+        raw = raw[::-1]
+    return str(ipaddress.ip_address(raw)), int(port, 16)
+
+
+def listening(pid: int) -> list[tuple[str, int]]:
+    """``(address, port)`` of every TCP socket process ``pid`` listens on (from /proc)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        match = re.fullmatch(r"socket:\[(\d+)\]", target)
+        if match:
+            inodes.add(match.group(1))
+    out = []
+    for name, v6 in (("tcp", False), ("tcp6", True)):
+        path = Path(f"/proc/{pid}/net/{name}")
+        if not path.exists():
+            continue
+        for line in path.read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # 0A: LISTEN
+                out.append(_decode(fields[1], v6))
+    return out
+
+
+def wait_gone(pids: list[int], seconds: float = 10.0) -> list[int]:
+    """The processes of ``pids`` still alive after waiting up to ``seconds``."""
+    deadline = time.monotonic() + seconds
+    while True:
+        alive = [p for p in pids if Path(f"/proc/{p}").exists() and _not_zombie(p)]
+        if not alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.1)
+
+
+def _not_zombie(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def port_open(url: str) -> bool:
+    parsed = urlparse(url)
+    try:
+        with socket.create_connection((parsed.hostname, parsed.port), timeout=1):
+            return True
+    except OSError:
+        return False
+
+
+def orange_pixels(png: bytes) -> tuple[int, int]:
+    """Pixels of the URDF's orange (1.0 0.5 0.0, shaded) and the width they span."""
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    mask = (r > 140) & (g > 0.3 * r) & (g < 0.7 * r) & (b < 0.25 * r)
+    xs = np.nonzero(mask)[1]
+    return int(mask.sum()), int(xs.max() - xs.min()) if len(xs) else 0
+
+
+def outside_loopback(urls: list[str]) -> list[str]:
+    """The URLs that leave this machine's loopback (data: and blob: stay in the page)."""
+    bad = []
+    for url in urls:
+        parsed = urlparse(url)
+        if parsed.scheme in ("data", "blob", "about"):
+            continue
+        if parsed.scheme in ("http", "https", "ws", "wss") and parsed.hostname == "127.0.0.1":
+            continue
+        bad.append(url)
+    return bad
+
+
+def open_page(browser, url: str, meshes: int):
+    """Load ``url``, record its requests, wait until the arm's meshes are in the scene."""
+    page = browser.new_page(viewport=VIEWPORT)
+    requests: list[str] = []
+    page.on("request", lambda r: requests.append(r.url))
+    page.on("websocket", lambda ws: requests.append(ws.url))
+    page.goto(url)
+    page.wait_for_function(f"({ARM_MESHES_JS})() >= {meshes}", timeout=60_000)
+    page.evaluate(TWO_FRAMES_JS)
+    return page, requests
+
+
+def assert_arm_drawn(page) -> None:
+    page.evaluate(TWO_FRAMES_JS)
+    count, width = orange_pixels(page.screenshot())
+    area = VIEWPORT["width"] * VIEWPORT["height"]
+    # the two-link arm at this camera covers about 2500 px of 960 x 640 (measured)
+    assert 500 < count < 0.05 * area, count
+    assert width > 50, width
+
+
+def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "armrl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def start_live_view(run: Path, *extra: str) -> tuple[subprocess.Popen, str]:
+    """``armrl view RUN`` serving live; returns the process and the page's URL."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "armrl.cli", "view", str(run), "--trials", "1", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], 1.0)
+        if ready:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            match = re.search(r"viewer: (\S+)", line)
+            if match:
+                return proc, match.group(1)
+    proc.kill()
+    raise AssertionError(f"armrl view printed no URL: {proc.communicate()}")
+
+
+def three_link_scene(folder: Path):
+    urdf = folder / "three_link.urdf"
+    write_planar_arm(urdf, [0.35, 0.35, 0.3], [0.4, 0.3, 0.2])
+    table = {
+        "name": "three",
+        "urdf": str(urdf),
+        "goal": {"position": [0.5, 0.4], "tolerance": 0.05},
+        "obstacles": [
+            {"name": "post", "kind": "circle", "center": [0.0, 0.6], "radius": 0.08},
+            {
+                "name": "wall",
+                "kind": "box",
+                "center": [-0.5, -0.3],
+                "size": [0.1, 0.3],
+                "angle": 0.4,
+            },
+        ],
+    }
+    return scene_from_table(table, base=folder)
+
+
+# -- fixtures ------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    """A tiny trained run."""
+    out = tmp_path_factory.mktemp("run") / "ahc"
+    assert main(["train", "ahc-pos", "--cycles", "1", "--trials", "30", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright  # a test extra
+
+    with sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        yield chromium
+        chromium.close()
+
+
+# -- the live page -------------------------------------------------------------------------------
+@needs_chromium
+@pytest.mark.slow
+def test_live_page_shows_the_arm_on_loopback_only(browser, scene):
+    viewer = Viewer(scene)
+    try:
+        assert urlparse(viewer.url).hostname == "127.0.0.1"
+        sockets = listening(viewer.server_pid)
+        assert len(sockets) >= 2, sockets  # the web server and the ZeroMQ socket
+        assert all(addr == "127.0.0.1" for addr, _ in sockets), sockets
+        assert urlparse(viewer.url).port in {port for _, port in sockets}
+        assert urlparse(viewer.zmq_url).port in {port for _, port in sockets}
+
+        viewer.show([0.4, -0.8])
+        viewer.set_trail(scene.arm.end_effector(np.linspace([0.0, 0.0], [0.4, -0.8], 20)))
+        meshes = len(scene.arm.visual_model.geometryObjects)
+        page, requests = open_page(browser, viewer.url, meshes)
+        found = page.evaluate(SCENE_JS)
+        assert found["obstacles"] == len(scene.obstacles)
+        assert found["goal"] and found["trail"] == "LineSegments"
+        assert_arm_drawn(page)
+        assert requests and not outside_loopback(requests), outside_loopback(requests)
+        page.close()
+    finally:
+        pid = viewer.server_pid
+        viewer.close()
+    assert not wait_gone([pid])
+    assert not port_open(viewer.url)
+    assert not viewer.alive()
+    with pytest.raises(ViewerError):
+        viewer.show([0.0, 0.0])
+
+
+@needs_chromium
+@pytest.mark.slow
+def test_three_link_arm_and_its_replay(browser, tmp_path):
+    scene = three_link_scene(tmp_path)
+    assert scene.arm.n_joints == 3
+    with Viewer(scene) as viewer:
+        meshes = len(scene.arm.visual_model.geometryObjects)
+        assert meshes == 4  # base and three links
+        page, requests = open_page(browser, viewer.url, meshes)
+        assert page.evaluate(SCENE_JS)["obstacles"] == 2
+        assert_arm_drawn(page)
+        q = np.linspace([0.0, 0.0, 0.0], [0.8, -0.9, 0.7], 15)
+        viewer.animate([Trial(q, "timeout"), Trial(q[::-1].copy(), "goal")])
+        html = viewer.static_html()
+        page.close()
+    assert "MeshCat.Viewer" in html
+    path = tmp_path / "three.html"
+    path.write_text(html)
+    page, requests = open_page(browser, path.as_uri(), meshes)
+    assert page.evaluate(SCENE_JS)["replays"] == 2
+    assert_arm_drawn(page)
+    assert not outside_loopback([u for u in requests if not u.startswith("file:")])
+    page.close()
+
+
+@needs_chromium
+@pytest.mark.slow
+def test_training_streams_to_the_page_and_survives_closing_it(browser, tmp_path):
+    trainer = Trainer(preset("ahc-pos", trials=150))
+    viewer = Viewer(trainer.scene)
+    view = TrainingView(viewer, trainer.sim, fps=30)
+    try:
+        page, _ = open_page(browser, viewer.url, 3)
+        before = page.evaluate(LINK_MATRIX_JS, "link2_0")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            for _ in range(100):  # a cycle of 150 trials takes milliseconds: maybe no frame yet
+                trainer.run_cycle(view.callback())
+                if view.frames:
+                    break
+            assert view.frames > 0 and view.enabled
+            moved = (
+                f"(b) => ({LINK_MATRIX_JS})('link2_0').some((x, i) => Math.abs(x - b[i]) > 1e-6)"
+            )
+            page.wait_for_function(moved, arg=before, timeout=30_000)
+            assert page.evaluate(SCENE_JS)["trail"] == "LineSegments"
+            page.close()  # the browser goes away: training does not notice
+            frames = view.frames
+            for _ in range(100):  # cycles of 150 trials can fall between two frames
+                trainer.run_cycle(view.callback())
+                if view.frames > frames:
+                    break
+            assert view.enabled and view.frames > frames
+    finally:
+        view.close()
+    assert not wait_gone([viewer.server_pid])
+
+
+# -- the static page -----------------------------------------------------------------------------
+@needs_chromium
+@pytest.mark.slow
+def test_view_html_is_self_contained_and_leaves_no_server(browser, run_dir, tmp_path):
+    html = tmp_path / "replay.html"
+    before = set(server_pids())
+    done = run_cli("view", str(run_dir), "--trials", "3", "--html", str(html), "--seed", "1")
+    assert done.returncode == 0, done.stderr
+    assert "3 trial(s)" in done.stdout and str(html) in done.stdout
+    assert not set(server_pids()) - before
+    text = html.read_text()
+    assert not re.search(r"<(script|link|img)[^>]+(src|href)=", text)
+    assert not [
+        u for u in re.findall(r"(?:https?|wss?)://[A-Za-z0-9.-]+", text) if "w3.org" not in u
+    ]
+    page, requests = open_page(browser, html.as_uri(), 3)
+    assert all(urlparse(u).scheme in ("file", "data", "blob") for u in requests), requests
+    assert page.evaluate(SCENE_JS)["replays"] == 3
+    assert_arm_drawn(page)
+    page.close()
+
+
+# -- lifecycle of the command line ---------------------------------------------------------------
+@pytest.mark.slow
+def test_train_view_prints_the_url_and_leaves_no_server(tmp_path):
+    before = set(server_pids())
+    out = tmp_path / "run"
+    done = run_cli(
+        "train", "ahc-pos", "--cycles", "2", "--trials", "60", "--view", "--out", str(out)
+    )
+    assert done.returncode == 0, done.stderr
+    assert re.search(r"viewer: http://127\.0\.0\.1:\d+/static/", done.stdout), done.stdout
+    assert "switched off" not in done.stderr
+    assert (out / "agents.npz").exists()
+    assert not set(server_pids()) - before
+
+
+@pytest.mark.slow
+def test_sigterm_during_train_view_leaves_no_server(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "armrl.cli", "train", "ahc-pos", "--cycles", "1000"]
+    proc = subprocess.Popen(
+        [*cmd, "--trials", "200", "--view", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = ""
+        while "viewer:" not in line:
+            line = proc.stdout.readline()
+            assert line, proc.communicate()
+        servers = server_pids(proc.pid)
+        assert len(servers) == 1
+        proc.stdout.readline()  # a cycle went by while streaming
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # armrl train turns SIGTERM into an exception (exit 143, checkpoint kept); the
+    # viewer's handler stops the server first and hands the signal on to it
+    assert proc.returncode != 0, err
+    assert "switched off" not in err
+    assert not wait_gone(servers)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT, signal.SIGKILL])
+def test_live_view_cleans_up_on_signals(run_dir, sig):
+    proc, url = start_live_view(run_dir)
+    try:
+        servers = server_pids(proc.pid)
+        assert len(servers) == 1
+        sockets = listening(servers[0])
+        assert sockets and all(addr == "127.0.0.1" for addr, _ in sockets), sockets
+        assert port_open(url)
+        proc.send_signal(sig)
+        code = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+    if sig == signal.SIGINT:
+        assert code == 0  # Ctrl-C is how a live view ends
+    else:
+        assert code == -sig
+    # SIGKILL cannot be caught: the server notices that its parent is gone
+    assert not wait_gone(servers), servers
+    assert not port_open(url)
+
+
+@pytest.mark.slow
+def test_view_listens_on_another_address_only_when_asked(run_dir):
+    proc, url = start_live_view(run_dir, "--host", "127.0.0.2")
+    try:
+        assert urlparse(url).hostname == "127.0.0.2"
+        (server,) = server_pids(proc.pid)
+        sockets = dict((port, addr) for addr, port in listening(server))
+        assert sockets[urlparse(url).port] == "127.0.0.2"
+        assert set(sockets.values()) == {"127.0.0.1", "127.0.0.2"}  # ZeroMQ stays on loopback
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+    assert not wait_gone([server])
+
+
+def test_bad_address_fails_cleanly(run_dir, tmp_path):
+    before = set(server_pids())
+    html = tmp_path / "x.html"
+    done = run_cli(
+        "view", str(run_dir), "--trials", "1", "--html", str(html), "--host", "256.1.1.1"
+    )
+    assert done.returncode == 1
+    assert "armrl view: error: the meshcat server exited" in done.stderr
+    assert not html.exists()
+    assert not set(server_pids()) - before
+
+
+# -- robustness and throttling of the live view --------------------------------------------------
+def _train_until_disabled(trainer, view, seconds: float = 30.0) -> int:
+    """Train cycle after cycle until the view switches off (or ``seconds`` pass)."""
+    deadline, cycles = time.monotonic() + seconds, 0
+    while view.enabled and time.monotonic() < deadline:
+        trainer.run_cycle(view.callback())
+        cycles += 1
+    return cycles
+
+
+@pytest.mark.parametrize("how", ["killed", "stopped"])
+def test_training_goes_on_when_the_server_goes_away(how):
+    trainer = Trainer(preset("ahc-pos", trials=100))
+    viewer = Viewer(trainer.scene)
+    view = TrainingView(viewer, trainer.sim, fps=50, timeout=0.5)
+    pid = viewer.server_pid
+    trainer.run_cycle(view.callback())
+    assert view.enabled and view.frames > 0
+    os.kill(pid, signal.SIGKILL if how == "killed" else signal.SIGSTOP)
+    try:
+        with pytest.warns(RuntimeWarning, match="switched off") as record:
+            cycles = _train_until_disabled(trainer, view)
+    finally:
+        if how == "stopped" and Path(f"/proc/{pid}").exists():
+            os.kill(pid, signal.SIGCONT)
+    assert not view.enabled
+    assert len([w for w in record if "switched off" in str(w.message)]) == 1
+    frames = view.frames
+    trainer.run_cycle(view.callback())  # training goes on, silently
+    assert view.frames == frames
+    assert trainer.cycle == cycles + 2
+    assert not wait_gone([pid])
+
+
+def _watch_frames(view: TrainingView, draw_seconds: float = 0.0) -> list[np.ndarray]:
+    """The trails of the frames ``view`` draws from now on; each frame takes at least
+    ``draw_seconds``."""
+    real, trails = view._encoder, []
+
+    class Watched:
+        messages = real.messages
+
+        def __call__(self, q, trail):
+            trails.append(np.array(trail))
+            if draw_seconds:
+                time.sleep(draw_seconds)
+            return real(q, trail)
+
+    view._encoder = Watched()
+    return trails
+
+
+@pytest.mark.parametrize(
+    "fps, draw, budget, step_seconds, honour",
+    [
+        (10.0, 0.0, 0.5, 0.0, False),
+        (100.0, 0.01, 0.1, 0.0, False),
+        (50.0, 0.0, 0.5, 0.002, False),
+        (25.0, 0.0, 0.5, 0.0, True),
+    ],
+    ids=["fps", "budget", "slow-training", "honoured"],
+)
+def test_frames_are_throttled_and_show_whole_trials(scene, fps, draw, budget, step_seconds, honour):
+    """A fake training loop: every step moves lane 0 on and calls ``on_step``, or, when
+    ``honour``, calls it only after as many steps as it asked for."""
+    sim = BatchSim(scene, 2, "position")
+    trial = 40  # control steps per (fake) trial
+    with Viewer(scene) as viewer:
+        view = TrainingView(viewer, sim, fps=fps, budget=budget)
+        trails = _watch_frames(view, draw)
+        on_step = view.callback()
+        start = time.perf_counter()
+        steps = calls = 0
+        wanted = 1
+        while time.perf_counter() - start < 1.0:
+            sim.q[:] = [1e-3 * steps, -2e-3 * steps]
+            sim.steps[:] = steps % trial
+            steps += 1
+            if step_seconds:
+                time.sleep(step_seconds)
+            if honour and (wanted := wanted - 1) > 0:
+                continue
+            wanted = on_step(steps, 0)
+            calls += 1
+            assert isinstance(wanted, int) and wanted >= 1
+        wall = time.perf_counter() - start
+        view.close()
+    if honour:  # between frames it asks for many steps at a time
+        assert calls < steps / 5, (calls, steps)
+    # at most one frame per 1/fps, and per draw/budget when drawing is slow
+    least_gap = max(1.0 / fps, draw / budget)
+    assert 2 <= view.frames <= wall / least_gap + 1, (view.frames, wall)
+    assert view.frames == len(trails)
+    assert steps > 10 * view.frames
+    for path in trails:  # consecutive steps of one trial
+        np.testing.assert_allclose(np.diff(path[:, 0]), 1e-3, atol=1e-12)
+        assert 1 <= len(path) <= trial
+    lengths = {len(path) for path in trails}
+    if step_seconds:  # a trial lasts 80 ms, frames come every 20 ms: trials so far
+        assert min(lengths) < trial - 1
+    else:  # trials of 40 steps take well under a frame: whole trials
+        assert lengths == {trial}
+
+
+def test_live_frames_are_what_meshcat_would_send(tmp_path):
+    import pinocchio as pin
+    import umsgpack
+    from meshcat.commands import SetTransform
+    from pinocchio.visualize.meshcat_visualizer import applyScalingOnHomegeneousTransform
+
+    scene = three_link_scene(tmp_path)
+    arm = scene.arm
+    with Viewer(scene) as viewer:
+        encoder = viewer.frame_encoder(scene.config.sim.max_steps + 1)
+        q = np.array([0.3, -1.1, 0.7])
+        trail = np.random.default_rng(1).uniform(-1, 1, (30, 3))
+        messages = encoder(q, trail)
+        data, gdata = arm.model.createData(), pin.GeometryData(arm.visual_model)
+        pin.forwardKinematics(arm.model, data, q)
+        pin.updateGeometryPlacements(arm.model, data, arm.visual_model, gdata)
+        moving = [
+            (gid, g) for gid, g in enumerate(arm.visual_model.geometryObjects) if g.parentJoint != 0
+        ]
+        assert len(messages) == len(moving) + 1 == 4
+        for (gid, g), (kind, path, packed) in zip(moving, messages, strict=False):
+            node = viewer.vis[viewer.robot.getViewerNodeName(g, pin.GeometryType.VISUAL)]
+            matrix = applyScalingOnHomegeneousTransform(gdata.oMg[gid].homogeneous, g.meshScale)
+            assert kind == b"set_transform" and path == node.path.lower().encode()
+            assert packed == umsgpack.packb(SetTransform(matrix, node.path).lower())
+        kind, path, packed = messages[-1]
+        lowered = umsgpack.unpackb(packed)
+        assert kind == b"set_object" and lowered["path"] == "/meshcat/scene/trail"
+        ext = lowered["object"]["geometries"][0]["data"]["attributes"]["position"]["array"]
+        xyz = np.frombuffer(ext.data, dtype=np.float32).reshape(-1, 3)
+        tip = arm.end_effector(trail)
+        np.testing.assert_allclose(xyz[0:-1:2, :2][:29], tip[:-1], atol=1e-6)
+        np.testing.assert_allclose(xyz[1::2, :2][:29], tip[1:], atol=1e-6)
+        np.testing.assert_allclose(xyz[58:, :2] - tip[-1], 0.0, atol=1e-6)
+        np.testing.assert_allclose(xyz[:, 2], arm.plane_z)
+
+
+def test_replay_records_greedy_trials(run_dir):
+    from armrl.runs import load_run
+    from armrl.sim import EVENT_NAMES
+    from armrl.viewer import record_trials
+
+    config, scene, agent = load_run(run_dir)
+    rng = agent.rng.copy()
+    trials = record_trials(scene, agent, config.control, 4, seed=3)
+    again = record_trials(scene, agent, config.control, 4, seed=3)
+    assert len(trials) == 4
+    np.testing.assert_array_equal(agent.rng, rng)  # the agents' random streams are kept
+    for a, b in zip(trials, again, strict=True):
+        np.testing.assert_array_equal(a.q, b.q)
+        assert a.event == b.event and a.event in EVENT_NAMES[1:]
+        assert 2 <= len(a.q) <= scene.config.sim.max_steps + 1
+        assert a.q.shape[1] == scene.arm.n_joints
+    with Viewer(scene) as viewer, pytest.raises(ValueError):
+        viewer.animate([])
