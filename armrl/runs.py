@@ -151,3 +151,52 @@ def load_run(run: Path) -> tuple[TrainConfig, Scene, object]:
     config = read_config(run)
     scene = load_scene(config.scene or None, urdf=config.urdf or None)
     return config, scene, load_agents(run, config, scene)
+
+
+def train_run(
+    out: Path,
+    config: TrainConfig,
+    on_cycle=None,
+) -> dict:
+    """Train the run directory ``out`` to ``config.cycles`` cycles; return its summary.
+
+    The directory is created if needed.  If it holds a ``checkpoint.npz`` training
+    resumes from it exactly (:func:`armrl.checkpoint.restore_checkpoint`, which refuses a
+    checkpoint of another configuration); otherwise it starts from cycle 0.  After every
+    cycle the checkpoint, ``metrics.csv`` and ``agents.npz`` are written, as by
+    ``armrl train``; ``summary.json`` is written at the end.
+
+    Parameters
+    ----------
+    out
+        The run directory.
+    config
+        The run's configuration (written to ``config.toml``).
+    on_cycle
+        Called as ``on_cycle(trainer, rows)`` after every cycle's files are written.
+
+    Returns
+    -------
+    dict
+        The summary written to ``summary.json``.
+    """
+    import time
+
+    from armrl.checkpoint import NAME, check_finite, restore_checkpoint, write_checkpoint
+
+    out = Path(out)
+    trainer = Trainer(config)
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / NAME).exists():
+        restore_checkpoint(out, trainer)
+    write_config(out, config)
+    started = time.perf_counter()
+    while trainer.cycle < config.cycles:
+        rows = trainer.run_cycle()
+        check_finite(trainer, out)
+        write_checkpoint(out, trainer)
+        write_metrics(out, trainer.rows)
+        write_agents(out, trainer)
+        if on_cycle is not None:
+            on_cycle(trainer, rows)
+    return write_summary(out, trainer, time.perf_counter() - started)
