@@ -15,6 +15,10 @@ Commands
     Replay lane 0's greedy policy in the browser (meshcat), or write it as a static page.
 ``armrl crosscheck [--urdf FILE | --scene FILE] [--trajectories K] [--seconds T] [--json]``
     Cross-check the dynamics and collision checks against PyBullet (and MuJoCo).
+``armrl bench [--json] [--quick]``
+    Simulator and training speed against Reacher-v5 (MuJoCo) and PyBullet, in one run.
+``armrl sweep SWEEP.toml [--backend local|ray] [--address ADDR] [--out DIR] [--resume]``
+    Run a grid / random sweep over config keys and seeds, on this machine or on Ray.
 """
 
 from __future__ import annotations
@@ -72,22 +76,35 @@ def _train_config(args: argparse.Namespace):
     return config_from_table(table, args.experiment, table1=args.table1)
 
 
-def _progress(trainer, started: float):
-    """A progress line on a terminal: cycle, trials, successes so far, steps per second."""
+PROGRESS_STEPS = 2000  # control steps between two updates of the progress line
+
+
+def _progress(trainer, started: float, every: int = 1, check=None, show_rate: bool = True):
+    """A progress line on a terminal: cycle, trials, successes so far, steps per second.
+
+    The callback is for ``trainer.run_cycle(on_step, every)``: one call per ``every``
+    control steps (the steps per second are only shown when that holds, i.e. without a
+    live view that changes the calls' spacing).  ``check`` is called first, every time.
+    """
     cfg = trainer.config
     total = cfg.trials * cfg.seeds
-    state = {"calls": 0, "steps": trainer.total_steps}
+    state = {"calls": 0, "steps": trainer.total_steps, "shown": 0.0}
 
     def on_step(trials: int, successes: int) -> None:
+        if check is not None:
+            check()
         state["calls"] += 1
-        if state["calls"] % 2000 or not sys.stderr.isatty():
+        now = time.perf_counter()
+        if now - state["shown"] < 0.2 or not sys.stderr.isatty():
             return
-        rate = (state["steps"] + state["calls"] * cfg.seeds) / max(
-            time.perf_counter() - started, 1e-9
-        )
+        state["shown"] = now
+        rate = ""
+        if show_rate:
+            steps = state["steps"] + state["calls"] * every * cfg.seeds
+            rate = f"  {steps / max(now - started, 1e-9):9.0f} steps/s"
         sys.stderr.write(
             f"\rcycle {trainer.cycle + 1}/{cfg.cycles}  trials {trials}/{total}  "
-            f"successes {successes}  {rate:9.0f} steps/s"
+            f"successes {successes}{rate}"
         )
         sys.stderr.flush()
 
@@ -98,8 +115,32 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, turned into an exception so that training stops between two steps."""
 
 
-def _on_sigterm(signum, frame) -> None:
-    raise _Terminated()
+class _StopRequests:
+    """SIGINT and SIGTERM handlers that only take note; :meth:`check` raises later, from
+    the training loop's callback, at a point where stopping is safe (a signal raised
+    inside numba's dispatch machinery can leave the process in a broken state)."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> _StopRequests:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._note)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def _note(self, signum, frame) -> None:
+        self.signal = signum
+
+    def check(self) -> None:
+        if self.signal == signal.SIGTERM:
+            raise _Terminated()
+        if self.signal == signal.SIGINT:
+            raise KeyboardInterrupt()
 
 
 def _start_run(args: argparse.Namespace):
@@ -144,7 +185,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     trainer, out = _start_run(args)
     config = trainer.config
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    stops = _StopRequests().__enter__()
     view = None
     try:
         if args.view:
@@ -154,8 +195,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         started = time.perf_counter()
         steps_before = trainer.total_steps
         while trainer.cycle < config.cycles:
-            on_step = _progress(trainer, started)
-            rows = trainer.run_cycle(on_step if view is None else view.callback(on_step))
+            every = PROGRESS_STEPS if view is None else 1  # the live view says when it wants
+            on_step = _progress(trainer, started, every, stops.check, show_rate=view is None)
+            rows = trainer.run_cycle(on_step if view is None else view.callback(on_step), every)
+            stops.check()
             check_finite(trainer, out)
             write_checkpoint(out, trainer)
             write_metrics(out, trainer.rows)
@@ -181,7 +224,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
         return 143 if name == "SIGTERM" else 130
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        stops.__exit__()
         if view is not None:
             view.close()
     summary = write_summary(out, trainer, time.perf_counter() - started)
@@ -338,6 +381,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from armrl.sweep import cmd_sweep as run
+
+    return run(args)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from armrl.bench import main_bench
+
+    return main_bench(quick=args.quick, as_json=args.json)
+
+
 def cmd_crosscheck(args: argparse.Namespace) -> int:
     import json
 
@@ -474,6 +529,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345)
     p.set_defaults(func=cmd_evaluate)
 
+    p = sub.add_parser(
+        "bench",
+        help="simulator and training speed against Reacher-v5 and PyBullet",
+        description="Measure, in one run, the simulator alone (1, 32 and 256 arms, both "
+        "backends), training (the four experiments, 1 and 32 lanes) and the peers "
+        "(Gymnasium's Reacher-v5 on MuJoCo, PyBullet on the same URDF); print the rates, "
+        "their ratios, the targets and the memory per agent.",
+    )
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--quick", action="store_true", help="short measurements (a few seconds)")
+    p.set_defaults(func=cmd_bench)
+
     from armrl.crosscheck import Tolerances
 
     tol = Tolerances()
@@ -564,6 +631,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="test of the check itself: shift PyBullet's obstacles along x (m)",
     )
     p.set_defaults(func=cmd_crosscheck)
+
+    p = sub.add_parser("sweep", help="a grid / random sweep over config keys and seeds")
+    p.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (see sweeps/example.toml)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--address", help="Ray cluster address (e.g. auto); default: a local Ray")
+    p.add_argument("--out", help="sweep directory (default runs/sweep-STEM)")
+    p.add_argument("--resume", action="store_true", help="continue the sweep in --out")
+    p.add_argument(
+        "--workers",
+        type=_positive(int),
+        help="local processes (default min(points, CPUs)); CPUs of a local Ray instance",
+    )
+    p.set_defaults(func=cmd_sweep)
     return parser
 
 

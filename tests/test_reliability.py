@@ -174,8 +174,8 @@ def test_non_finite_weights_stop_training_and_keep_the_last_good_checkpoint(
 ):
     original = Trainer.run_cycle
 
-    def poisoned(self, on_step=None):
-        rows = original(self, on_step)
+    def poisoned(self, *args, **kwargs):
+        rows = original(self, *args, **kwargs)
         if self.cycle == 2:
             self.agent.weights[1, 0, 0] = np.nan
         return rows
