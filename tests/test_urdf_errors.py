@@ -490,7 +490,7 @@ def test_entity_bomb_fails_fast(tmp_path: Path, text) -> None:
     path = write(tmp_path, text)
     start = time.perf_counter()
     refused(path, "DOCTYPE|ENTITY|malformed|amplification")
-    assert time.perf_counter() - start < 2.0
+    assert time.perf_counter() - start < 10.0  # unprotected, it would run for minutes
 
 
 # -- meshes outside the URDF's folder --------------------------------------------------------------

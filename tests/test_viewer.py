@@ -39,6 +39,7 @@ from urllib.parse import urlparse
 import numpy as np
 import pytest
 
+import armrl.viewer as viewer_module
 from armrl.cli import main
 from armrl.experiment import Trainer, preset
 from armrl.scene import load_scene, scene_from_table
@@ -551,9 +552,25 @@ def test_training_goes_on_when_the_server_goes_away(how):
     assert not wait_gone([pid])
 
 
-def _watch_frames(view: TrainingView, draw_seconds: float = 0.0) -> list[np.ndarray]:
-    """The trails of the frames ``view`` draws from now on; each frame takes at least
-    ``draw_seconds``."""
+class _Clock:
+    """A virtual ``time.perf_counter``: it moves only when told to, so that what the
+    view decides depends on the fake training loop, not on the machine's load."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def __getattr__(self, name: str):  # the rest of the time module, unchanged
+        return getattr(time, name)
+
+
+def _watch_frames(
+    view: TrainingView, clock: _Clock | None = None, draw_seconds: float = 0.0
+) -> list[np.ndarray]:
+    """The trails of the frames ``view`` draws from now on; each frame moves ``clock``
+    on by ``draw_seconds``."""
     real, trails = view._encoder, []
 
     class Watched:
@@ -561,8 +578,8 @@ def _watch_frames(view: TrainingView, draw_seconds: float = 0.0) -> list[np.ndar
 
         def __call__(self, q, trail):
             trails.append(np.array(trail))
-            if draw_seconds:
-                time.sleep(draw_seconds)
+            if clock is not None:
+                clock.now += draw_seconds
             return real(q, trail)
 
     view._encoder = Watched()
@@ -572,50 +589,55 @@ def _watch_frames(view: TrainingView, draw_seconds: float = 0.0) -> list[np.ndar
 @pytest.mark.parametrize(
     "fps, draw, budget, step_seconds, honour",
     [
-        (10.0, 0.0, 0.5, 0.0, False),
-        (100.0, 0.01, 0.1, 0.0, False),
+        (10.0, 0.0, 0.5, 2e-5, False),
+        (100.0, 0.01, 0.1, 2e-5, False),
         (50.0, 0.0, 0.5, 0.002, False),
-        (25.0, 0.0, 0.5, 0.0, True),
+        (25.0, 0.0, 0.5, 2e-5, True),
     ],
     ids=["fps", "budget", "slow-training", "honoured"],
 )
-def test_frames_are_throttled_and_show_whole_trials(scene, fps, draw, budget, step_seconds, honour):
-    """A fake training loop: every step moves lane 0 on and calls ``on_step``, or, when
-    ``honour``, calls it only after as many steps as it asked for."""
+def test_frames_are_throttled_and_show_whole_trials(
+    scene, monkeypatch, fps, draw, budget, step_seconds, honour
+):
+    """A fake training loop on a virtual clock: every step takes ``step_seconds`` and
+    moves lane 0 on, and calls ``on_step``, or, when ``honour``, calls it only after as
+    many steps as it asked for; drawing a frame takes ``draw`` seconds."""
     sim = BatchSim(scene, 2, "position")
     trial = 40  # control steps per (fake) trial
+    clock = _Clock()
     with Viewer(scene) as viewer:
         view = TrainingView(viewer, sim, fps=fps, budget=budget)
-        trails = _watch_frames(view, draw)
+        monkeypatch.setattr(viewer_module, "time", clock)
+        trails = _watch_frames(view, clock, draw)
         on_step = view.callback()
-        start = time.perf_counter()
         steps = calls = 0
         wanted = 1
-        while time.perf_counter() - start < 1.0:
+        while clock.now < 1.0:
             sim.q[:] = [1e-3 * steps, -2e-3 * steps]
             sim.steps[:] = steps % trial
             steps += 1
-            if step_seconds:
-                time.sleep(step_seconds)
+            clock.now += step_seconds
             if honour and (wanted := wanted - 1) > 0:
                 continue
             wanted = on_step(steps, 0)
             calls += 1
             assert isinstance(wanted, int) and wanted >= 1
-        wall = time.perf_counter() - start
+        wall = clock.now
+        monkeypatch.undo()
         view.close()
     if honour:  # between frames it asks for many steps at a time
         assert calls < steps / 5, (calls, steps)
     # at most one frame per 1/fps, and per draw/budget when drawing is slow
     least_gap = max(1.0 / fps, draw / budget)
-    assert 2 <= view.frames <= wall / least_gap + 1, (view.frames, wall)
-    assert view.frames == len(trails)
-    assert steps > 10 * view.frames
+    assert 2 <= view.frames + view.skipped <= wall / least_gap + 1, (view.frames, wall)
+    assert view.frames >= 2 and view.frames == len(trails)
+    # a frame is due every least_gap seconds, that is every this many steps
+    assert steps >= 0.9 * least_gap / step_seconds * (view.frames + view.skipped - 1)
     for path in trails:  # consecutive steps of one trial
         np.testing.assert_allclose(np.diff(path[:, 0]), 1e-3, atol=1e-12)
         assert 1 <= len(path) <= trial
     lengths = {len(path) for path in trails}
-    if step_seconds:  # a trial lasts 80 ms, frames come every 20 ms: trials so far
+    if step_seconds > 1e-3:  # a trial lasts 80 ms, frames come every 20 ms: trials so far
         assert min(lengths) < trial - 1
     else:  # trials of 40 steps take well under a frame: whole trials
         assert lengths == {trial}
