@@ -100,12 +100,15 @@ def _observe(q, dq, b, x):  # pragma: no cover
 
 @nb.njit(cache=True, inline="always")
 def _end_step(b, done, out, loop, q, dq, steps):  # pragma: no cover
-    """Tally lane ``b``'s step, retire the lane after its last trial, restart it after the
-    end of a trial; True if it was put at a new start (``pending`` set instead when its
-    block of starts is used up)."""
+    """Tally lane ``b``'s step, keep the state in which its trial ended (``end_q``), retire
+    the lane after its last trial, restart it after the end of a trial; True if it was
+    put at a new start (``pending`` set instead when its block of starts is used up)."""
     reward, event = out[0], out[1]
-    active, pending, trials, counts, v_start, target, starts, pos = loop
+    active, pending, trials, counts, v_start, target, starts, pos, end_q = loop
     tally_lane(b, event[b], reward[b], done, trials, counts)
+    if done:
+        for j in range(q.shape[1]):
+            end_q[b, j] = q[b, j]
     if trials[b] >= target:
         active[b] = False
         return False
@@ -130,7 +133,7 @@ def ahc_steps(
 
     ``sim`` is :meth:`armrl.sim.BatchSim.kernel_args`, ``coder``
     :meth:`armrl.cmac.TileCoder.kernel_args`, ``agent`` :meth:`AHCAgent.kernel_args` and
-    ``loop`` ``(active, pending, trials, counts, v_start, target, starts, pos)`` (see
+    ``loop`` ``(active, pending, trials, counts, v_start, target, starts, pos, end_q)`` (see
     :func:`run_lanes`) and ``scratch`` :func:`_scratch`.  ``learn``: train (else only
     act, with ``greedy`` actions if asked).  ``lane_major``: run each lane in turn as
     far as it goes (until it has done its trials or needs new starts), which keeps its
@@ -363,7 +366,7 @@ def run_lanes(
         v_start = np.zeros(sim.batch)
     pending = np.zeros(sim.batch, dtype=bool)
     starts, pos = sampler.buffers()
-    loop = (active, pending, trials, counts, v_start, int(target), starts, pos)
+    loop = (active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
     kernel = ahc_steps if isinstance(agent, AHCAgent) else q_steps
     args = (sim.kernel_args(), agent.coder.kernel_args(), agent.kernel_args(), loop,
             _scratch(sim, agent))  # fmt: skip

@@ -129,6 +129,10 @@ class BatchSim:
         Joint angles and velocities, C-contiguous ``(B, n)``.
     steps
         Control steps taken in each lane's current trial, ``(B,)``.
+    end_q
+        Joint angles in which each lane's last ended trial ended, ``(B, n)``: set by
+        :meth:`step` (and the fused loop of :mod:`armrl.fastloop`) for the lanes whose
+        trial ends, so that the final state stays known after a lane is restarted.
     """
 
     def __init__(
@@ -151,6 +155,7 @@ class BatchSim:
         self.q = np.zeros((batch, self.n))
         self.dq = np.zeros((batch, self.n))
         self.steps = np.zeros(batch, dtype=np.int64)
+        self.end_q = np.zeros((batch, self.n))
         self._ddq = np.zeros((batch, self.n))
         self._tau = np.zeros((batch, self.n))
         cfg = scene.config
@@ -218,7 +223,15 @@ class BatchSim:
                 raise ValueError(
                     f"action must have shape {(self.batch, self.n)}, got {action.shape}"
                 )
-            return StepResult(*self._fast.step(self.q, self.dq, self.steps, action))
+            result = StepResult(*self._fast.step(self.q, self.dq, self.steps, action))
+        else:
+            result = self._step_reference(action)
+        ended = result.terminated | result.truncated
+        self.end_q[ended] = self.q[ended]
+        return result
+
+    def _step_reference(self, action: np.ndarray) -> StepResult:
+        """:meth:`step` with Pinocchio's ABA and coal's collision checks."""
         action = self.check_action(action)
         cfg = self.scene.config
         dt, arm = cfg.sim.dt, self.arm

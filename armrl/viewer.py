@@ -768,16 +768,16 @@ class TrainingView:
     warns once and switches itself off; training goes on.
 
     ``on_step`` runs after the simulator has moved lanes whose trial ended to their
-    next start, so the state in which a trial ended (at the destination, in
-    contact) is never seen: a trial's path is drawn up to the step before.
+    next start; the state in which the trial ended (at the destination, in contact)
+    is taken from the simulator's ``end_q``, so a trial is drawn to its last step.
 
     Parameters
     ----------
     viewer
         The :class:`Viewer` of the trainer's scene.
     sim
-        The trainer's :class:`~armrl.sim.BatchSim` (its ``q`` and ``steps`` are read
-        in place, as :class:`~armrl.sim.BatchSim` updates them).
+        The trainer's :class:`~armrl.sim.BatchSim` (its ``q``, ``steps`` and ``end_q``
+        are read in place, as :class:`~armrl.sim.BatchSim` updates them).
     lane
         The lane to show.
     fps
@@ -827,6 +827,7 @@ class TrainingView:
         self._rec = np.zeros((steps + 1, sim.n))
         self._rec[:] = sim.q[lane]
         self._q, self._steps, self._row = sim.q, sim.steps, sim.q[lane]
+        self._ends, self._end = sim.end_q, sim.end_q[lane]
         self._encoder = viewer.frame_encoder(steps + 1)
         self._encoder(sim.q[lane], self._rec[:1])  # compile and warm up before timing frames
         self._cost = 0.0  # smoothed wall time of a frame
@@ -880,7 +881,9 @@ class TrainingView:
             return self._idle()
         if s < self._last:  # the trial is over (the lane stands at its next start)
             window = 0.0 if self._slow else now - self._opened
-            self._draw(self._rec[self._last], self._first, self._last, window)
+            end = self._last + 1  # the step in which the trial ended
+            self._rec[end] = self._end
+            self._draw(self._end, self._first, end, window)
             if self._slow and self.enabled:
                 self._record_from(s)  # trials outlast frames: record every one
                 self._opened = now
@@ -919,7 +922,8 @@ class TrainingView:
         try:
             if not self.viewer.alive():
                 raise ViewerError("the meshcat server stopped")
-            if self.sim.q is not self._q or self.sim.steps is not self._steps:
+            sim = self.sim
+            if sim.q is not self._q or sim.steps is not self._steps or sim.end_q is not self._ends:
                 raise ViewerError("the simulator replaced its state arrays")
             stream = self._stream
             stream.poll()

@@ -5,8 +5,9 @@ The fused kernels must give bit for bit what the Python loop
 control step) gives: the metric rows, the learners' weights, queues and random
 streams, and the start samplers' buffers, for all four experiments, several lanes,
 the two-link and the three-link (hashed CMAC) scenes, with and without an
-``on_step`` callback (called every step, every ``k`` steps, or when it asks), and in
-the greedy and exploring evaluations.  The Q agent's state value kernel is numpy's
+``on_step`` callback (called every step, every ``k`` steps, or when it asks; it sees
+the lane's angles, step counter and last final state as the Python loop shows them),
+and in the greedy and exploring evaluations.  The Q agent's state value kernel is numpy's
 formula bit for bit, and the planar screening of start states gives the answers of
 coal and Pinocchio.
 """
@@ -120,6 +121,27 @@ def test_on_step_answers_set_the_next_call(paper_scene, monkeypatch):
         reference, calls = run()
     assert_same(fused, reference)
     assert fused_calls == calls and len(calls) > 10
+
+
+@pytest.mark.parametrize("name", ["ahc-tor", "q-pos"])
+def test_on_step_sees_the_state_the_python_loop_shows(paper_scene, monkeypatch, name):
+    """What a live view reads at each call: the angles, the trial's step and the state
+    the last trial ended in (one lane: the Python loop keeps stepping finished lanes)."""
+
+    def run() -> list[tuple]:
+        trainer = Trainer(preset(name, trials=20, seeds=1, seed=5), paper_scene)
+        sim, seen = trainer.sim, []
+        trainer.run_cycle(lambda *_: seen.append((*sim.q[0], sim.steps[0], *sim.end_q[0])))
+        return seen
+
+    fused = run()
+    with monkeypatch.context() as m:
+        python_loop(m)
+        reference = run()
+    assert len(fused) > 20
+    np.testing.assert_array_equal(np.array(fused), np.array(reference))
+    ends = {row[3:] for row in fused}
+    assert len(ends) == 21  # zeros before the first trial ended, then one per trial
 
 
 @pytest.mark.parametrize("name", ["ahc-pos", "q-tor"])

@@ -374,6 +374,28 @@ def test_truncation_counts_per_lane():
     assert truncated == [[False, False], [True, False], [True, True]]
 
 
+@pytest.mark.parametrize("backend", ["numba", "pinocchio"])
+def test_end_q_keeps_the_state_each_trial_ended_in(backend):
+    """Lanes end at different steps; ``end_q`` holds each one's final angles, also after
+    the lane is placed at a new start, and no other lane's."""
+    scene = make_scene(obstacles=[], sim={"max_steps": 3})
+    sim = BatchSim(scene, batch=2, mode="torque", backend=backend)
+    sim.set_state(np.array([0, 1]), np.array([[0.0, 1.0], [1.0, 1.0]]))
+    torque = np.array([[2.0, -1.0], [0.5, 0.5]])
+    sim.step(torque)
+    sim.set_state(np.array([1]), np.array([[1.0, 1.0]]))  # lane 1 is a step behind
+    for t in range(3):
+        before = sim.end_q.copy()
+        ended = sim.step(torque).truncated
+        assert ended.tolist() == [t == 1, t == 2]
+        np.testing.assert_array_equal(sim.end_q[ended], sim.q[ended])
+        np.testing.assert_array_equal(sim.end_q[~ended], before[~ended])
+        final = sim.end_q.copy()
+        sim.set_state(np.flatnonzero(ended), np.zeros((int(ended.sum()), 2)))
+        np.testing.assert_array_equal(sim.end_q, final)
+    assert not np.array_equal(sim.end_q[0], sim.end_q[1])
+
+
 # -- the dynamics, replayed independently -------------------------------------------------------
 def crba_ddq(arm, q, dq, tau) -> np.ndarray:
     """Joint accelerations by CRBA and RNEA (not ABA): ``M^-1 (tau - h)``."""

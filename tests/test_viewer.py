@@ -613,8 +613,12 @@ def test_frames_are_throttled_and_show_whole_trials(
         steps = calls = 0
         wanted = 1
         while clock.now < 1.0:
-            sim.q[:] = [1e-3 * steps, -2e-3 * steps]
-            sim.steps[:] = steps % trial
+            # trial k starts 1 rad further on in joint 1 than trial k - 1 ended
+            k, s = divmod(steps, trial)
+            if steps and not s:
+                sim.end_q[:] = [1e-3 * steps + k - 1, -2e-3 * steps]
+            sim.q[:] = [1e-3 * steps + k, -2e-3 * steps]
+            sim.steps[:] = s
             steps += 1
             clock.now += step_seconds
             if honour and (wanted := wanted - 1) > 0:
@@ -633,14 +637,14 @@ def test_frames_are_throttled_and_show_whole_trials(
     assert view.frames >= 2 and view.frames == len(trails)
     # a frame is due every least_gap seconds, that is every this many steps
     assert steps >= 0.9 * least_gap / step_seconds * (view.frames + view.skipped - 1)
-    for path in trails:  # consecutive steps of one trial
+    for path in trails:  # consecutive steps of one trial, up to the state it ended in
         np.testing.assert_allclose(np.diff(path[:, 0]), 1e-3, atol=1e-12)
-        assert 1 <= len(path) <= trial
+        assert 1 <= len(path) <= trial + 1
     lengths = {len(path) for path in trails}
     if step_seconds > 1e-3:  # a trial lasts 80 ms, frames come every 20 ms: trials so far
         assert min(lengths) < trial - 1
-    else:  # trials of 40 steps take well under a frame: whole trials
-        assert lengths == {trial}
+    else:  # trials of 40 steps take well under a frame: whole trials, 41 states
+        assert lengths == {trial + 1}
 
 
 def test_live_frames_are_what_meshcat_would_send(tmp_path):
