@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from chains import chain_urdf
 
 from armrl import Arm, load_arm
 from armrl.scene import scene_from_table
@@ -42,81 +43,7 @@ from armrl.sim import NONE, BatchSim
 p = pytest.importorskip("pybullet")
 
 URDF_DIR = Path(__file__).resolve().parents[1] / "urdf"
-HALF_PI = "1.5707963267948966"
 ACCEL_RTOL = 1e-9
-
-
-def chain_urdf(
-    lengths,
-    masses,
-    *,
-    radius=0.03,
-    lower=-2.8,
-    upper=2.8,
-    com=None,
-    yaw=None,
-    z=None,
-    axes=None,
-    ixy=None,
-    inertial_rpy=None,
-    flange=False,
-    tip_mass=0.0,
-):
-    """A planar serial arm along x; link ``k`` is a cylinder of ``lengths[k]``, ``masses[k]``.
-
-    ``com``, ``yaw``, ``z``, ``axes``, ``ixy`` and ``inertial_rpy`` vary each link's centre
-    of mass, joint-origin rotation about z and height, joint axis, product of inertia and
-    inertial frame; ``flange`` puts a massless fixed link before every joint but the
-    first; ``tip_mass`` gives the fixed tip link a mass.
-    """
-    n = len(lengths)
-    com = com or [(length / 2, 0.0, 0.0) for length in lengths]
-    yaw, z = yaw or [0.0] * n, z or [0.0] * n
-    axes, ixy = axes or ["0 0 1"] * n, ixy or [0.0] * n
-    inertial_rpy = inertial_rpy or ["0 0 0"] * n
-    parts = ['<?xml version="1.0"?>', '<robot name="chain">', '  <link name="base"/>']
-    parent, offset = "base", 0.0
-    for k, (length, m) in enumerate(zip(lengths, masses, strict=True)):
-        if flange and k > 0:
-            parts += [
-                f'  <joint name="weld{k}" type="fixed"><parent link="{parent}"/>',
-                f'    <child link="flange{k}"/><origin xyz="{offset / 2!r} 0 0"/></joint>',
-                f'  <link name="flange{k}"/>',
-            ]
-            parent, offset = f"flange{k}", offset / 2
-        ixx, iyy = m * radius**2 / 2, m * (3 * radius**2 + length**2) / 12
-        cx, cy, cz = com[k]
-        parts += [
-            f'  <joint name="joint{k + 1}" type="revolute">',
-            f'    <parent link="{parent}"/><child link="link{k + 1}"/>',
-            f'    <origin xyz="{offset!r} 0 {z[k]!r}" rpy="0 0 {yaw[k]!r}"/>',
-            f'    <axis xyz="{axes[k]}"/>',
-            f'    <limit lower="{lower!r}" upper="{upper!r}" effort="50" velocity="20"/>',
-            "  </joint>",
-            f'  <link name="link{k + 1}">',
-            f'    <inertial><origin xyz="{cx!r} {cy!r} {cz!r}" rpy="{inertial_rpy[k]}"/>',
-            f'      <mass value="{m!r}"/><inertia ixx="{ixx!r}" ixy="{ixy[k]!r}" ixz="0"',
-            f'        iyy="{iyy!r}" iyz="0" izz="{iyy!r}"/>',
-            "    </inertial>",
-            f'    <collision><origin xyz="{length / 2!r} 0 0" rpy="0 {HALF_PI} 0"/>',
-            f'      <geometry><cylinder radius="{radius!r}" length="{length!r}"/></geometry>',
-            "    </collision>",
-            "  </link>",
-        ]
-        parent, offset = f"link{k + 1}", float(length)
-    tip = ""
-    if tip_mass:
-        tip = (
-            f'<inertial><mass value="{tip_mass!r}"/>'
-            '<inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/></inertial>'
-        )
-    parts += [
-        f'  <joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/>',
-        f'    <origin xyz="{offset!r} 0 0"/></joint>',
-        f'  <link name="tip">{tip}</link>',
-        "</robot>",
-    ]
-    return "\n".join(parts) + "\n"
 
 
 def random_chain(n: int, seed: int, **overrides) -> str:
@@ -128,8 +55,8 @@ def random_chain(n: int, seed: int, **overrides) -> str:
         yaw=rng.uniform(-0.8, 0.8, n).tolist(),
         z=rng.uniform(-0.05, 0.05, n).tolist(),
         axes=[str(a) for a in rng.choice(["0 0 1", "0 0 -1"], n)],
-        ixy=(rng.uniform(-1, 1, n) * 1e-4).tolist(),
-        inertial_rpy=[" ".join(map(repr, rng.uniform(-0.5, 0.5, 3).tolist())) for _ in range(n)],
+        products=[(ixy, 0.0, 0.0) for ixy in (rng.uniform(-1, 1, n) * 1e-4).tolist()],
+        inertial_rpy=[tuple(rng.uniform(-0.5, 0.5, 3).tolist()) for _ in range(n)],
         flange=bool(seed % 2),
         tip_mass=float(rng.uniform(0.0, 0.3)) if seed % 3 else 0.0,
     )

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from chains import HALF_PI, chain_urdf
 
 import armrl
 from armrl.collision import CollisionChecker, Obstacle
@@ -39,7 +40,6 @@ from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT, BatchSim, sample_starts
 
 URDF = data_path("urdf", "two_link.urdf")
-HALF_PI = "1.5707963267948966"
 ABA_RTOL = 1e-10
 KIN_ATOL = 1e-12
 # coal's GJK/EPA agrees with the exact planar distance to ~1e-6 (tests/test_collision.py);
@@ -52,108 +52,47 @@ STATE_TOL = 1e-9
 
 
 # -- generated arms -------------------------------------------------------------------------------
-def _vec(x: float, y: float, h: float, up: str) -> str:
-    """A vector with in-plane ``(x, y)`` and out-of-plane ``h`` in the file's convention."""
-    x, y, h = float(x), float(y), float(h)
-    if up == "y":  # the mount turns local y into world z and local z into world -y
-        return f"{x!r} {h!r} {-y!r}"
-    return f"{x!r} {y!r} {h!r}"
-
-
-def chain_urdf(
-    lengths,
-    masses,
-    rng: np.random.Generator,
-    *,
-    up="z",
-    flip=False,
-    flange=False,
-    tip_mass=0.0,
-    mount=False,
-) -> str:
-    """A planar chain with every oddity the planar model must absorb, at random.
-
-    ``up="y"`` writes the arm in a y-up convention (joints about local +-y), ``flip`` turns
-    the first joint's origin by pi about x (the arm moves about world -z), ``flange`` puts
-    a massless fixed link before every joint but the first, ``mount`` hangs the base from a
-    ``world`` link at an offset.
-    """
-    axis_name = "y" if up == "y" else "z"
-    parts = ['<?xml version="1.0"?>', '<robot name="chain">']
-    if mount or up == "y":
-        roll = HALF_PI if up == "y" else "0"
-        yaw = repr(float(rng.uniform(-1, 1))) if up == "z" else "0"
-        parts += [
-            '  <link name="world"/><joint name="mount" type="fixed"><parent link="world"/>',
-            f'    <child link="base"/><origin xyz="{float(rng.uniform(-0.2, 0.2))!r} '
-            f'{float(rng.uniform(-0.2, 0.2))!r} 0.1" rpy="{roll} 0 {yaw}"/></joint>',
-        ]
-    parts.append('  <link name="base"/>')
-    parent, offset = "base", 0.0
-    for k, (length, m) in enumerate(zip(lengths, masses, strict=True)):
-        if flange and k > 0:
-            parts += [
-                f'  <joint name="weld{k}" type="fixed"><parent link="{parent}"/>',
-                f'    <child link="flange{k}"/>'
-                f'<origin xyz="{_vec(offset / 2, 0, 0, up)}"/></joint>',
-                f'  <link name="flange{k}"/>',
-            ]
-            parent, offset = f"flange{k}", offset / 2
-        turn = float(rng.uniform(-0.8, 0.8))
-        rpy = f"0 {turn!r} 0" if up == "y" else f"0 0 {turn!r}"
-        if flip and k == 0:
-            rpy = f"3.141592653589793 0 {turn!r}"
-        sign = str(rng.choice(["", "-"]))
-        axis = {"z": f"0 0 {sign}1", "y": f"0 {sign}1 0"}[axis_name]
-        com = _vec(0.45 * length, *rng.uniform(-0.03, 0.03, 2), up)
-        ixx, iyy = m * 0.03**2 / 2, m * (3 * 0.03**2 + length**2) / 12
-        ixy, ixz, iyz = (rng.uniform(-1, 1, 3) * 1e-4).tolist()
-        tilt = " ".join(map(repr, rng.uniform(-0.5, 0.5, 3).tolist()))
-        parts += [
-            f'  <joint name="joint{k + 1}" type="revolute">',
-            f'    <parent link="{parent}"/><child link="link{k + 1}"/>',
-            f'    <origin xyz="{_vec(offset, 0, rng.uniform(-0.05, 0.05), up)}" rpy="{rpy}"/>',
-            f'    <axis xyz="{axis}"/>',
-            '    <limit lower="-2.8" upper="2.8" effort="50" velocity="20"/>',
-            "  </joint>",
-            f'  <link name="link{k + 1}">',
-            f'    <inertial><origin xyz="{com}" rpy="{tilt}"/><mass value="{m!r}"/>',
-            f'      <inertia ixx="{ixx!r}" ixy="{ixy!r}" ixz="{ixz!r}" iyy="{iyy!r}" '
-            f'iyz="{iyz!r}" izz="{iyy!r}"/>',
-            "    </inertial>",
-            f'    <collision><origin xyz="{_vec(length / 2, 0, 0, up)}" rpy="0 {HALF_PI} 0"/>',
-            f'      <geometry><cylinder radius="0.03" length="{length!r}"/></geometry>',
-            "    </collision>",
-            "  </link>",
-        ]
-        parent, offset = f"link{k + 1}", float(length)
-    tip = ""
-    if tip_mass:
-        tip = (
-            f'<inertial><mass value="{tip_mass!r}"/>'
-            '<inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/></inertial>'
-        )
-    parts += [
-        f'  <joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/>',
-        f'    <origin xyz="{_vec(offset, 0, 0, up)}"/></joint>',
-        f'  <link name="tip">{tip}</link>',
-        "</robot>",
-    ]
-    return "\n".join(parts) + "\n"
-
-
 def random_arm(folder: Path, n: int, seed: int) -> armrl.Arm:
-    """Arm ``seed`` of ``n`` links: seeds cycle through the conventions and oddities."""
+    """Arm ``seed`` of ``n`` links: seeds cycle through the conventions and oddities.
+
+    Every link has a centre of mass off the link axis and off the plane, a joint origin
+    turned about the joint axis and offset along it, an axis of either sign, products of
+    inertia and a tilted inertial frame.  Seed ``% 4``: 0 plain, 1 flipped by pi about x,
+    2 hung from a world mount, 3 a y-up file; odd seeds add flanges, seeds not divisible
+    by 3 a tip mass, even seeds gravity with in-plane components.
+    """
     rng = np.random.default_rng(100 * n + seed)
+    lengths = rng.uniform(0.15, 0.6, n).tolist()
+    masses = rng.uniform(0.1, 2.0, n).tolist()
+    tip_mass = float(rng.uniform(0.0, 0.3)) if seed % 3 else 0.0
+    up = "y" if seed % 4 == 3 else "z"
+    mount = None
+    if seed % 4 in (2, 3):  # a y-up file always hangs from a mount, turned about z only for z-up
+        turn = float(rng.uniform(-1, 1)) if up == "z" else 0.0
+        mount = (float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-0.2, 0.2)), 0.1, turn)
+    yaw, axes, com, products, tilt, z = [], [], [], [], [], []
+    for length in lengths:  # the draws of one link after the other
+        yaw.append(float(rng.uniform(-0.8, 0.8)))
+        sign = str(rng.choice(["", "-"]))
+        axes.append(f"0 {sign}1 0" if up == "y" else f"0 0 {sign}1")
+        com.append((0.45 * length, *rng.uniform(-0.03, 0.03, 2).tolist()))
+        products.append(tuple((rng.uniform(-1, 1, 3) * 1e-4).tolist()))
+        tilt.append(tuple(rng.uniform(-0.5, 0.5, 3).tolist()))
+        z.append(float(rng.uniform(-0.05, 0.05)))
     text = chain_urdf(
-        rng.uniform(0.15, 0.6, n).tolist(),
-        rng.uniform(0.1, 2.0, n).tolist(),
-        rng,
-        up="y" if seed % 4 == 3 else "z",
-        flip=seed % 4 == 1,
+        lengths,
+        masses,
+        com=com,
+        yaw=yaw,
+        z=z,
+        axes=axes,
+        products=products,
+        inertial_rpy=tilt,
         flange=bool(seed % 2),
-        tip_mass=float(rng.uniform(0.0, 0.3)) if seed % 3 else 0.0,
-        mount=seed % 4 == 2,
+        tip_mass=tip_mass,
+        up=up,
+        flip=seed % 4 == 1,
+        mount=mount,
     )
     path = folder / f"chain{n}-{seed}.urdf"
     path.write_text(text)

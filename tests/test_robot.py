@@ -31,69 +31,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from chains import HALF_PI, chain_urdf
 
 from armrl import Arm, URDFError, load_arm
 
 URDF_DIR = Path(__file__).resolve().parents[1] / "urdf"
 TWO_LINK = URDF_DIR / "two_link.urdf"
-HALF_PI = "1.5707963267948966"
-
-
-def chain_urdf(
-    lengths,
-    masses,
-    *,
-    radius=0.03,
-    lower=-2.8,
-    upper=2.8,
-    com=None,
-    yaw=None,
-    axes=None,
-    point_mass=False,
-    tip=True,
-):
-    """A planar serial arm along x: link ``k`` is a solid cylinder of ``lengths[k]``.
-
-    ``com[k]`` is the centre of mass (default the link's middle), ``yaw[k]`` a rotation
-    of joint ``k``'s origin about z, ``axes[k]`` its axis text, ``point_mass`` puts all
-    of a link's mass at its centre of mass with a zero inertia tensor.
-    """
-    n = len(lengths)
-    com = com or [(length / 2, 0.0, 0.0) for length in lengths]
-    yaw = yaw or [0.0] * n
-    axes = axes or ["0 0 1"] * n
-    parts = ['<?xml version="1.0"?>', '<robot name="chain">', '  <link name="base"/>']
-    offset = 0.0
-    for k, (length, m) in enumerate(zip(lengths, masses, strict=True)):
-        parent = "base" if k == 0 else f"link{k}"
-        ixx = 0.0 if point_mass else m * radius**2 / 2
-        iyy = 0.0 if point_mass else m * (3 * radius**2 + length**2) / 12
-        cx, cy, cz = com[k]
-        parts += [
-            f'  <joint name="joint{k + 1}" type="revolute">',
-            f'    <parent link="{parent}"/><child link="link{k + 1}"/>',
-            f'    <origin xyz="{offset!r} 0 0" rpy="0 0 {yaw[k]!r}"/>',
-            f'    <axis xyz="{axes[k]}"/>',
-            f'    <limit lower="{lower!r}" upper="{upper!r}" effort="50" velocity="20"/>',
-            "  </joint>",
-            f'  <link name="link{k + 1}">',
-            f'    <inertial><origin xyz="{cx!r} {cy!r} {cz!r}"/><mass value="{m!r}"/>',
-            f'      <inertia ixx="{ixx!r}" ixy="0" ixz="0" iyy="{iyy!r}" iyz="0" izz="{iyy!r}"/>',
-            "    </inertial>",
-            f'    <collision><origin xyz="{length / 2!r} 0 0" rpy="0 {HALF_PI} 0"/>',
-            f'      <geometry><cylinder radius="{radius!r}" length="{length!r}"/></geometry>',
-            "    </collision>",
-            "  </link>",
-        ]
-        offset = float(length)
-    if tip:
-        parts += [
-            f'  <joint name="tip_joint" type="fixed"><parent link="link{n}"/><child link="tip"/>',
-            f'    <origin xyz="{offset!r} 0 0"/></joint>',
-            '  <link name="tip"/>',
-        ]
-    parts.append("</robot>")
-    return "\n".join(parts) + "\n"
 
 
 def write(tmp_path: Path, text: str, name: str = "arm.urdf") -> Path:
