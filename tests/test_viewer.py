@@ -106,8 +106,8 @@ TWO_FRAMES_JS = "() => new Promise(r => requestAnimationFrame(() => requestAnima
 
 
 # -- helpers -------------------------------------------------------------------------------------
-def server_pids(parent: int | None = None) -> list[int]:
-    """Running armrl meshcat servers (of client ``parent``, if given)."""
+def server_pids(parent: int) -> list[int]:
+    """Running armrl meshcat servers of client process ``parent``."""
     out = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -116,14 +116,10 @@ def server_pids(parent: int | None = None) -> list[int]:
             args = (entry / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"armrl.viewer" not in args or b"--serve" not in args:
+        if b"armrl.viewer" not in args or b"--serve" not in args or b"--parent" not in args:
             continue
-        if parent is not None:
-            if b"--parent" not in args:
-                continue
-            if args[args.index(b"--parent") + 1] != str(parent).encode():
-                continue
-        out.append(int(entry.name))
+        if args[args.index(b"--parent") + 1] == str(parent).encode():
+            out.append(int(entry.name))
     return out
 
 
@@ -233,12 +229,27 @@ def assert_arm_drawn(page) -> None:
 
 
 def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run(
+    """``armrl ARGS`` run to its end; the result also carries the process's ``pid``."""
+    with subprocess.Popen(
         [sys.executable, "-m", "armrl.cli", *args],
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
-        timeout=timeout,
-    )
+    ) as proc:
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    done.pid = proc.pid
+    return done
+
+
+def servers_left(done: subprocess.CompletedProcess) -> list[int]:
+    """Servers that the finished command ``done`` started and left running (servers of
+    other processes on the machine, such as other test runs, do not count)."""
+    return wait_gone(server_pids(parent=done.pid), seconds=5.0)
 
 
 def start_live_view(run: Path, *extra: str) -> tuple[subprocess.Popen, str]:
@@ -404,11 +415,10 @@ def test_training_streams_to_the_page_and_survives_closing_it(browser, tmp_path)
 @pytest.mark.slow
 def test_view_html_is_self_contained_and_leaves_no_server(browser, run_dir, tmp_path):
     html = tmp_path / "replay.html"
-    before = set(server_pids())
     done = run_cli("view", str(run_dir), "--trials", "3", "--html", str(html), "--seed", "1")
     assert done.returncode == 0, done.stderr
     assert "3 trial(s)" in done.stdout and str(html) in done.stdout
-    assert not set(server_pids()) - before
+    assert not servers_left(done)
     text = html.read_text()
     assert not re.search(r"<(script|link|img)[^>]+(src|href)=", text)
     assert not [
@@ -424,7 +434,6 @@ def test_view_html_is_self_contained_and_leaves_no_server(browser, run_dir, tmp_
 # -- lifecycle of the command line ---------------------------------------------------------------
 @pytest.mark.slow
 def test_train_view_prints_the_url_and_leaves_no_server(tmp_path):
-    before = set(server_pids())
     out = tmp_path / "run"
     done = run_cli(
         "train", "ahc-pos", "--cycles", "2", "--trials", "60", "--view", "--out", str(out)
@@ -433,7 +442,7 @@ def test_train_view_prints_the_url_and_leaves_no_server(tmp_path):
     assert re.search(r"viewer: http://127\.0\.0\.1:\d+/static/", done.stdout), done.stdout
     assert "switched off" not in done.stderr
     assert (out / "agents.npz").exists()
-    assert not set(server_pids()) - before
+    assert not servers_left(done)
 
 
 @pytest.mark.slow
@@ -507,7 +516,6 @@ def test_view_listens_on_another_address_only_when_asked(run_dir):
 
 
 def test_bad_address_fails_cleanly(run_dir, tmp_path):
-    before = set(server_pids())
     html = tmp_path / "x.html"
     done = run_cli(
         "view", str(run_dir), "--trials", "1", "--html", str(html), "--host", "256.1.1.1"
@@ -515,7 +523,7 @@ def test_bad_address_fails_cleanly(run_dir, tmp_path):
     assert done.returncode == 1
     assert "armrl view: error: the meshcat server exited" in done.stderr
     assert not html.exists()
-    assert not set(server_pids()) - before
+    assert not servers_left(done)
 
 
 # -- robustness and throttling of the live view --------------------------------------------------
