@@ -34,11 +34,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-from chains import chain_urdf
 
 from armrl import Arm, load_arm
 from armrl.scene import scene_from_table
 from armrl.sim import NONE, BatchSim
+
+from chains import chain_urdf
 
 p = pytest.importorskip("pybullet")
 

@@ -30,7 +30,6 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-from chains import HALF_PI, chain_urdf
 
 import armrl
 from armrl.collision import CollisionChecker, Obstacle
@@ -38,6 +37,8 @@ from armrl.config import read_toml
 from armrl.fastsim import PlanarChecker, PlanarModel, PlanarStepper
 from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT, BatchSim, sample_starts
+
+from chains import HALF_PI, chain_urdf
 
 URDF = data_path("urdf", "two_link.urdf")
 ABA_RTOL = 1e-10

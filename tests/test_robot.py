@@ -31,9 +31,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-from chains import HALF_PI, chain_urdf
 
 from armrl import Arm, URDFError, load_arm
+
+from chains import HALF_PI, chain_urdf
 
 URDF_DIR = Path(__file__).resolve().parents[1] / "urdf"
 TWO_LINK = URDF_DIR / "two_link.urdf"
