@@ -117,7 +117,8 @@ def write_table2(out: Path, rows: list[dict], trials: int, greedy_trials: int) -
             f"{r['final_successes_std']:.0f} ({r['paper_successes']}) | "
             f"{r['final_steps']:.2f} ± {r['final_steps_std']:.2f} ({r['paper_steps']}) | "
             f"{r['greedy_successes']:.1f} | {r['greedy_steps']:.2f} | "
-            f"{r['trials_to_best']} (cycle {r['best_cycle']} of {r['cycles']}) | "
+            f"{r['trials_to_best']} (cycle {r['trials_to_best'] // trials}; best: cycle "
+            f"{r['best_cycle']} of {r['cycles']}) | "
             f"{r['memory_kib']:.0f} ({r['paper_memory_k']}K) |"
         )
     lines.append("")

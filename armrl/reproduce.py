@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -126,7 +126,6 @@ def reproduce(
         trainer = Trainer(config, scene=scene)
         run_dir = out / "runs" / name
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_config(run_dir, config)
         t0 = time.perf_counter()
         means: list[float] = []
         while not means or not _done(means, rule):
@@ -137,6 +136,8 @@ def reproduce(
                 f"{name:8s} cycle {trainer.cycle:3d}  successes {means[-1]:7.1f}/{trials}  "
                 f"steps/trial {steps:6.2f}  ({time.perf_counter() - started:6.1f} s)"
             )
+        trainer.config = config = replace(config, cycles=trainer.cycle)  # as the budget ran it
+        write_config(run_dir, config)
         write_metrics(run_dir, trainer.rows)
         write_agents(run_dir, trainer)
         write_summary(run_dir, trainer, time.perf_counter() - t0)

@@ -10,6 +10,7 @@ that on the default scene.
 from __future__ import annotations
 
 import csv
+import json
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ import pytest
 from armrl.cli import main
 from armrl.experiment import Trainer, preset
 from armrl.report import TABLE2_COLUMNS, ik_solutions, peaks, value_surface
+from armrl.runs import read_config
 
 
 def test_peaks_finds_separate_hills_not_ridges():
@@ -78,7 +80,16 @@ def test_reproduce_end_to_end_on_a_tiny_budget(tmp_path, capsys):
         assert surf["V"].shape == (surf["theta1"].size, surf["theta2"].size)
         assert np.isfinite(surf["V"]).all()
     for name in ("ahc-pos", "ahc-tor", "q-pos", "q-tor"):
-        assert (out / "runs" / name / "agents.npz").exists()
+        run = out / "runs" / name
+        assert (run / "agents.npz").exists()
+        summary = json.loads((run / "summary.json").read_text())
+        # the resolved configuration says how many cycles the budget ran
+        assert read_config(run).cycles == summary["cycles"] == summary["config"]["cycles"] == 2
+    for r in rows:  # trials to the best level, the cycle they were counted at, the best cycle
+        reached = int(r["trials_to_best"]) // 60
+        assert (
+            f"| {r['trials_to_best']} (cycle {reached}; best: cycle {r['best_cycle']} of 2)" in md
+        )
     assert main(["evaluate", str(out / "runs" / "q-tor"), "--trials", "5"]) == 0
     assert "wall time" in capsys.readouterr().out
 
