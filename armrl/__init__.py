@@ -10,7 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from armrl.env import ArmEnv
-from armrl.errors import ConfigError, SceneError, URDFError
+from armrl.errors import ConfigError, PlanarModelError, SceneError, URDFError
 from armrl.robot import Arm, load_arm
 from armrl.scene import Scene, load_scene
 
@@ -19,6 +19,7 @@ __all__ = [
     "Arm",
     "ArmEnv",
     "ConfigError",
+    "PlanarModelError",
     "Scene",
     "SceneError",
     "URDFError",

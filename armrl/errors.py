@@ -17,3 +17,8 @@ class ConfigError(ValueError):
 
 class TrainingError(RuntimeError):
     """Training cannot go on, e.g. the learners' weights are no longer finite."""
+
+
+class PlanarModelError(ValueError):
+    """An arm that armrl's compiled planar model cannot represent exactly (collision
+    geometry other than in-plane cylinders); Pinocchio and coal still simulate it."""

@@ -91,6 +91,7 @@ import numpy as np
 import pinocchio as pin
 
 from armrl.collision import OBSTACLE_HEIGHT, Obstacle
+from armrl.errors import PlanarModelError
 from armrl.robot import Arm
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT
 
@@ -163,10 +164,10 @@ class PlanarModel:
 
         Raises
         ------
-        ValueError
+        PlanarModelError
             If the collision geometry of a moving link is not a cylinder lying in the
             plane within the obstacles' height (the planar collision model would differ
-            from coal's); use ``backend="pinocchio"`` for such arms.
+            from coal's); ``backend="pinocchio"`` simulates such arms.
         """
         model = arm.model
         data = model.createData()
@@ -188,10 +189,9 @@ class PlanarModel:
             inertia[k] = axis @ body.inertia @ axis
         for g in arm.collision_model.geometryObjects:
             if g.parentJoint != 0 and not hasattr(g.geometry, "halfLength"):
-                raise ValueError(
-                    f"{arm.path}: collision geometry '{g.name}' is not a cylinder; "
-                    "the numba backend models link cylinders only: use "
-                    "backend='pinocchio'"
+                raise PlanarModelError(
+                    f"{arm.path}: collision geometry '{g.name}' is not a cylinder "
+                    "(the compiled planar model has link cylinders only)"
                 )
         starts, ends = [], []
         for cyl in arm.cylinders:
@@ -200,14 +200,14 @@ class PlanarModel:
             length = np.linalg.norm(b - a)
             height = max(abs(p0[2] + a[2] - arm.plane_z), abs(p0[2] + b[2] - arm.plane_z))
             if abs(b[2] - a[2]) > _PLANE_TOL * max(length, 1.0):
-                raise ValueError(
+                raise PlanarModelError(
                     f"{arm.path}: collision cylinder '{cyl.name}' does not lie in "
-                    "the plane of motion: use backend='pinocchio'"
+                    "the plane of motion"
                 )
             if height + cyl.radius > OBSTACLE_HEIGHT / 2:
-                raise ValueError(
+                raise PlanarModelError(
                     f"{arm.path}: collision cylinder '{cyl.name}' reaches beyond the "
-                    "obstacles' height: use backend='pinocchio'"
+                    "obstacles' height"
                 )
             starts.append(a[:2])
             ends.append(b[:2])

@@ -37,10 +37,12 @@ Rewards follow section 3 of the paper (:func:`reward`).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
+from armrl.errors import PlanarModelError
 from armrl.scene import Scene
 
 NONE, GOAL, COLLISION, JOINT_LIMIT, TIMEOUT, BLOWUP = range(6)
@@ -120,8 +122,11 @@ class BatchSim:
     threads
         Threads for Pinocchio's parallel ABA and collision checks.
     backend
-        ``"numba"``: :meth:`step` runs the compiled planar kernel of :mod:`armrl.fastsim`;
-        ``"pinocchio"``: Pinocchio's ABA and coal's collision checks (the reference).
+        ``"numba"``: :meth:`step` runs the compiled planar kernel of :mod:`armrl.fastsim`
+        (:class:`~armrl.errors.PlanarModelError` if the arm's collision geometry is not
+        in-plane cylinders); ``"pinocchio"``: Pinocchio's ABA and coal's collision checks
+        (the reference); ``"auto"``: numba where the arm allows it, else Pinocchio, with
+        a warning.
 
     Attributes
     ----------
@@ -129,6 +134,8 @@ class BatchSim:
         Joint angles and velocities, C-contiguous ``(B, n)``.
     steps
         Control steps taken in each lane's current trial, ``(B,)``.
+    backend
+        The backend in use, ``"numba"`` or ``"pinocchio"``.
     end_q
         Joint angles in which each lane's last ended trial ended, ``(B, n)``: set by
         :meth:`step` (and the fused loop of :mod:`armrl.fastloop`) for the lanes whose
@@ -141,10 +148,10 @@ class BatchSim:
         batch: int = 1,
         mode: str = "torque",
         threads: int = 1,
-        backend: str = "numba",
+        backend: str = "auto",
     ) -> None:
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if backend not in ("auto", *BACKENDS):
+            raise ValueError(f"backend must be 'auto' or one of {BACKENDS}, got {backend!r}")
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if batch < 1:
@@ -162,11 +169,21 @@ class BatchSim:
         self._limit = (
             scene.arm.effort if mode == "torque" else np.full(self.n, cfg.sim.max_position_change)
         )
-        self._fast = None
-        if backend == "numba":
+        self._fast, self.backend = None, "pinocchio"
+        if backend != "pinocchio":
             from armrl.fastsim import PlanarStepper  # here: armrl.fastsim imports armrl.sim
 
-            self._fast = PlanarStepper(scene, mode)
+            try:
+                self._fast, self.backend = PlanarStepper(scene, mode), "numba"
+            except PlanarModelError as exc:
+                if backend == "numba":
+                    raise PlanarModelError(f"{exc}: use backend='pinocchio' or 'auto'") from None
+                warnings.warn(
+                    f"{exc}; this arm is simulated with Pinocchio and coal instead "
+                    "(correct, but several times slower)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
 
     # -- state ----------------------------------------------------------------------------------
     def set_state(self, lanes: np.ndarray, q: np.ndarray, dq: np.ndarray | None = None) -> None:

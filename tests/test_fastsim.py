@@ -32,8 +32,10 @@ import pinocchio as pin
 import pytest
 
 import armrl
+from armrl.cli import main
 from armrl.collision import CollisionChecker, Obstacle
 from armrl.config import read_toml
+from armrl.errors import PlanarModelError
 from armrl.fastsim import PlanarChecker, PlanarModel, PlanarStepper
 from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT, BatchSim, sample_starts
@@ -244,17 +246,34 @@ def _with_link_geometry(shape: str, rpy: str = f"0 {HALF_PI} 0") -> str:
 def test_unsupported_geometry_is_refused(tmp_path: Path, text: str, match: str) -> None:
     path = tmp_path / "arm.urdf"
     path.write_text(text)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(PlanarModelError, match=match):
         PlanarModel.from_arm(armrl.load_arm(path))
     scene = _scene_copy(urdf=path)
-    with pytest.raises(ValueError, match="backend='pinocchio'"):
-        BatchSim(scene)
+    with pytest.raises(PlanarModelError, match=f"{match}.*backend='pinocchio' or 'auto'"):
+        BatchSim(scene, backend="numba")
     BatchSim(scene, backend="pinocchio").step(np.zeros((1, 2)))
+    with pytest.warns(RuntimeWarning, match=f"{match}.*simulated with Pinocchio and coal"):
+        sim = BatchSim(scene)  # "auto" falls back to the reference
+    assert sim.backend == "pinocchio" and sim._fast is None
+    sim.step(np.zeros((1, 2)))
+
+
+def test_train_runs_an_arm_with_box_links(tmp_path: Path, capsys) -> None:
+    """``armrl train`` on an arm the compiled model cannot take: Pinocchio steps it."""
+    path = tmp_path / "box.urdf"
+    path.write_text(_with_link_geometry('<box size="0.5 0.06 0.06"/>', "0 0 0"))
+    args = ["train", "ahc-tor", "--urdf", str(path), "--cycles", "1", "--trials", "4"]
+    with pytest.warns(RuntimeWarning, match="not a cylinder"):
+        assert main([*args, "--seeds", "2", "--out", str(tmp_path / "run")]) == 0
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2  # a header and one row per seed
+    assert "steps/s" in capsys.readouterr().out
 
 
 def test_backend_argument() -> None:
     scene = armrl.load_scene()
-    assert BatchSim(scene)._fast is not None  # numba is the default
+    assert BatchSim(scene).backend == "numba"  # "auto" takes numba where it can
+    assert BatchSim(scene)._fast is not None
     assert BatchSim(scene, backend="pinocchio")._fast is None
     with pytest.raises(ValueError, match="backend"):
         BatchSim(scene, backend="bullet")
