@@ -1,12 +1,12 @@
 """The four experiments of Table 1 and the training loop.
 
-A run trains ``S`` independent learners (seeds) in lockstep, one lane each, on
-the batched simulator.  Training is in cycles of ``trials`` trials (5000 in the
-paper), each of at most ``sim.max_steps`` control steps from a random
-collision-free start.  Within a cycle every lane runs its own trials; a lane
-that has finished its cycle's trials waits, untouched, until the others have
-finished theirs, so cycles end together and a lane's numbers never depend on
-the lanes beside it.
+A run trains ``S`` independent learners (seeds), one lane each, on the batched
+simulator.  Training is in cycles of ``trials`` trials (5000 in the paper), each
+of at most ``sim.max_steps`` control steps from a random collision-free start.
+Within a cycle every lane runs its own trials; a lane that has finished its
+cycle's trials no longer acts, learns or counts until the others have finished
+theirs, so cycles end together and a lane's numbers never depend on the lanes
+beside it.
 
 Per lane and cycle the loop records the figures of the paper's Figure 3
 (successes and steps) and what the pitfalls of this task make worth watching:

@@ -129,7 +129,11 @@ def _end_step(b, done, out, loop, q, dq, steps):  # pragma: no cover
 def ahc_steps(
     sim, coder, agent, loop, scratch, learn, greedy, lane_major, max_steps
 ):  # pragma: no cover
-    """Up to ``max_steps`` control steps of every active lane with AHC learners.
+    """Up to ``max_steps`` control steps of every active lane with AHC learners: the
+    actor's Gaussian actions, the TD error (Eq. 1) and the critic's and actor's updates
+    with eligibilities (Eq. 2-4), by :func:`armrl.agents.ahc_act_lane` and
+    :func:`armrl.agents.ahc_learn_lane`; the simulator's step with Eq. 7 for position
+    control (:func:`armrl.fastsim.step_lanes`).
 
     ``sim`` is :meth:`armrl.sim.BatchSim.kernel_args`, ``coder``
     :meth:`armrl.cmac.TileCoder.kernel_args`, ``agent`` :meth:`AHCAgent.kernel_args` and
@@ -207,7 +211,9 @@ def ahc_steps(
 def q_steps(
     sim, coder, agent, loop, scratch, learn, greedy, lane_major, max_steps
 ):  # pragma: no cover
-    """:func:`ahc_steps` for Q learners; ``agent`` is :meth:`QAgent.kernel_args`."""
+    """:func:`ahc_steps` for Q learners: Boltzmann actions (Eq. 6) and the Q-learning
+    update (Eq. 5) with its queue of eligibilities, by :func:`armrl.agents.q_act_lane`
+    and :func:`armrl.agents.q_learn_lane`; ``agent`` is :meth:`QAgent.kernel_args`."""
     q, dq, steps, bound, par, body, limits, cyl, obs = sim
     w, idx, idx_next, choice, qsel, rng, actions, q_idx, q_act_, q_len = agent[:10]
     temperature, beta, gamma, lam, nf = agent[10:]

@@ -790,7 +790,11 @@ def step_lanes(
     """One control step of the lanes where ``active`` is true (every lane if it is None), in
     place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``; the other lanes are left alone.
 
-    Exactly :meth:`armrl.sim.BatchSim.step` (see the module docstring).  ``action``
+    Exactly :meth:`armrl.sim.BatchSim.step` (see the module docstring): in position
+    mode the target ``theta + action`` is held over the control period and the PD law
+    of Eq. 7, ``tau = k1 (target - theta) - k2 dtheta`` (at the first substep
+    ``k1 action - k2 dtheta``), clipped to the effort, is applied at every substep;
+    the reward is section 3's schedule (:func:`armrl.sim.reward`).  ``action``
     ``(B, n)`` must be finite (:func:`check_actions`); it is clipped to ``[-bound, bound]``
     in place.  ``ws`` is :func:`workspace` and ``out`` is :func:`step_outputs`, whose
     entries of the active lanes are written.
@@ -830,7 +834,7 @@ def step_lanes(
                 tau[j] = action[b, j]
         for _ in range(substeps):
             if position:
-                for j in range(n):
+                for j in range(n):  # Eq. 7
                     t = k1 * (target[j] - qb[j]) - k2 * dqb[j]
                     tau[j] = min(max(t, -effort[j]), effort[j])
             _aba_lane(body, gx, gy, qb, dqb, tau, ddq, xf, cb, ia, pa, uu, ud, tmp)
