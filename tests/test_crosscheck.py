@@ -75,9 +75,9 @@ def test_urdf_folder(urdf: Path) -> None:
 def generated_scene(folder: Path, n: int, seed: int, dt: float = 0.002, substeps: int = 25):
     """A random ``n``-link arm with a circle and a box within its reach, away from the goal.
 
-    The time step is 2 ms (control period 0.05 s as in the paper): at the paper's 5 ms the
-    PD law's explicit damping ``-k2 dq`` is unstable for light distal links (effective
-    inertia below ``k2 dt / 2``), and the trajectories become chaotic
+    The time step is 2 ms (control period 0.05 s, as in the default scene): at the default
+    scene's 5 ms the PD law's explicit damping ``-k2 dq`` is unstable for light distal links
+    (effective inertia below ``k2 dt / 2``), and the trajectories become chaotic
     (:func:`test_chaotic_trajectories_are_flagged`).
     """
     rng = np.random.default_rng(1000 + 10 * n + seed)
