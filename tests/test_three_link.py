@@ -2,9 +2,11 @@
 
 ``armrl train ahc-tor --scene scenes/three_link.toml`` must learn: the 6-D state
 goes through hashed CMACs (1 + 2n = 7 of them for AHC), the simulator and the
-collision checker handle three links, and the learner improves markedly over
-its first cycle.  (It learns slowly: most early trials end at a joint limit,
-mostly joint 3's; see docs/scene.md.)
+collision checker handle three links, and the learner goes from about 2 % to
+about 65 % successes in 8 cycles of 10,000 trials with the unchanged two-link
+preset (sigma_start 2 Nm).  It needs that budget: for the first 20,000 to 30,000
+trials nearly every trial ends at a joint limit (mostly joint 3's) and successes
+barely grow; see docs/scene.md.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ import numpy as np
 import pytest
 
 from armrl.cli import main
-from armrl.experiment import Trainer, preset
+from armrl.experiment import Trainer, evaluate, preset
+from armrl.runs import load_run
 from armrl.scene import load_scene
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "three_link.toml"
@@ -32,6 +35,9 @@ def test_three_link_scene_and_agents_have_the_n_link_shapes():
     assert ahc.coder.dim == 6 and ahc.coder.hashed
 
 
+CYCLES, TRIALS, EVAL_TRIALS = 8, 10_000, 500
+
+
 @pytest.mark.slow
 def test_train_ahc_tor_learns_on_the_three_link_scene(tmp_path):
     out = tmp_path / "run"
@@ -41,9 +47,9 @@ def test_train_ahc_tor_learns_on_the_three_link_scene(tmp_path):
         "--scene",
         str(SCENE),
         "--cycles",
-        "6",
+        str(CYCLES),
         "--trials",
-        "3000",
+        str(TRIALS),
         "--seeds",
         "2",
         "--out",
@@ -52,15 +58,43 @@ def test_train_ahc_tor_learns_on_the_three_link_scene(tmp_path):
     assert main(argv) == 0
     with open(out / "metrics.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    succ = np.array(
-        [[float(r["successes"]) for r in rows if int(r["cycle"]) == c] for c in range(1, 7)]
-    )  # (cycle, seed)
-    steps = np.array(
-        [[float(r["mean_steps"]) for r in rows if int(r["cycle"]) == c] for c in range(1, 7)]
-    )
-    # successes grow markedly over the first cycle's, and trials last longer in every seed
-    assert succ[-1].mean() > 1.3 * succ[0].mean(), succ
+
+    def column(key):  # (cycle, seed)
+        return np.array(
+            [[float(r[key]) for r in rows if int(r["cycle"]) == c] for c in range(1, CYCLES + 1)]
+        )
+
+    succ, steps, limits = column("successes"), column("mean_steps"), column("joint_limits")
+    # measured (seeds 0-3): successes 194-211 of 10,000 in cycle 1, 6006-6863 in cycle 8;
+    # joint-limit endings 9044-9068 -> 1867-2456; steps/trial 13.5-13.7 -> 30.8-34.7
+    assert (succ[0] < 0.05 * TRIALS).all(), succ
+    assert (succ[-1] > 0.4 * TRIALS).all(), succ
+    assert (succ[-1] > 10 * succ[0]).all(), succ
+    assert (limits[-1] < 0.5 * limits[0]).all(), limits
     assert (steps[-1] > 1.2 * steps[0]).all(), steps
+
+    # the trained learners against the same learners untrained, from the same seeded starts
+    config, scene, trained = load_run(out)
+    untrained = Trainer(config, scene).agent
+    res = {
+        (name, greedy): evaluate(scene, agent, config.control, EVAL_TRIALS, greedy=greedy)
+        for name, agent in (("untrained", untrained), ("trained", trained))
+        for greedy in (False, True)
+    }
+    # exploring: measured 12-21 successes per 1000 trials untrained, 618-719 trained
+    explore_u, explore_t = res["untrained", False], res["trained", False]
+    assert (explore_u["successes"] < 0.05 * EVAL_TRIALS).all(), explore_u
+    assert (explore_t["successes"] > 0.4 * EVAL_TRIALS).all(), explore_t
+    assert (explore_t["successes"] > 10 * np.maximum(explore_u["successes"], 1)).all()
+    # crashes (obstacles and joint limits): about 98 % of trials untrained, 28-37 % trained;
+    # collisions alone do not fall (60-79 -> 120-131 per 1000): untrained, the arm hits a
+    # joint limit before it gets near an obstacle
+    crashes = {k: r["collisions"] + r["joint_limits"] for k, r in res.items()}
+    assert (crashes["trained", False] < 0.5 * crashes["untrained", False]).all(), crashes
+    # greedy (mu only): untrained mu = 0 holds still until the time-out; trained 73-81 %
+    greedy_u, greedy_t = res["untrained", True], res["trained", True]
+    assert (greedy_u["successes"] == 0).all() and (greedy_u["timeouts"] == EVAL_TRIALS).all()
+    assert (greedy_t["successes"] > 0.5 * EVAL_TRIALS).all(), greedy_t
 
 
 def test_reproduce_and_evaluate_on_three_links(tmp_path, capsys):
