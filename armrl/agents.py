@@ -30,6 +30,7 @@ import numpy as np
 
 from armrl.cmac import CMACConfig, TileCoder, cmac_values, normal, seed_streams, uniform
 from armrl.config import field
+from armrl.errors import ConfigError
 
 Q_POS_ACTIONS = (-0.4, -0.2, -0.1, -0.05, -0.025, 0.0, 0.025, 0.05, 0.1, 0.2, 0.4)
 Q_TOR_ACTIONS = (-10.0, -5.0, -2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0, 5.0, 10.0)
@@ -52,6 +53,20 @@ class AgentConfig:
     temperature: float = field(0.02, gt=0.0, doc="Boltzmann temperature, Eq. 6 (Q)")
     q_init: tuple[float, float] = field((0.0, 0.1), doc="range of random initial Q values")
     cmac: CMACConfig = field(CMACConfig())
+
+    def __post_init__(self) -> None:
+        """Checks between fields, as :class:`~armrl.errors.ConfigError` naming the key."""
+        if self.kind == "q" and not self.actions:
+            raise ConfigError("actions: a Q agent (kind = 'q') needs a non-empty action set")
+        if self.q_init[0] > self.q_init[1]:
+            raise ConfigError(f"q_init: low must not exceed high, got {list(self.q_init)}")
+        lo, hi = self.sigma_bounds
+        if lo > hi:
+            key = "sigma_min" if self.sigma_min is not None else "sigma_max"
+            raise ConfigError(
+                f"{key}: the sigma floor {lo:g} exceeds the cap {hi:g} (sigma_min defaults to "
+                "sigma_start / 100, sigma_max to sigma_start)"
+            )
 
     @property
     def sigma_bounds(self) -> tuple[float, float]:
@@ -430,8 +445,6 @@ class QAgent(_Agent):
         self, config: AgentConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
     ) -> None:
         super().__init__(config, lower, upper, seeds)
-        if not config.actions:
-            raise ValueError("a Q agent needs a discrete action set (agent.actions)")
         self.actions = np.asarray(config.actions, dtype=float)
         n, size, count = self.n, self.coder.size, len(self.actions)
         self.weights = np.empty((self.batch, n, size, count), dtype=config.cmac.dtype)

@@ -8,30 +8,34 @@ is needed to continue exactly: a resumed run writes the same ``metrics.csv``
 and weights, bit for bit, as one that was never interrupted.
 
 The file is written to a temporary name, flushed and fsynced, then renamed
-over the old one, so a run killed at any moment (``kill -9`` in the middle of a
+over the old one (:func:`atomic_open`, which every file of a run directory is
+written with), so a run killed at any moment (``kill -9`` in the middle of a
 write included) leaves the last complete checkpoint in place.  It holds only
-arrays and strings and is read with ``allow_pickle=False``; a format version and
-fingerprints of the configuration, the URDF and the scene are stored and
-checked, so a checkpoint from another run is refused with a clear error.
+arrays and strings and is read with ``allow_pickle=False``; a format version,
+the resolved configuration table and fingerprints of the URDF and the scene file
+are stored and checked, so a checkpoint from another run is refused with a clear
+error that names what differs.  It also holds the training wall time up to it,
+so that a resumed run's ``summary.json`` reports the whole run's speed.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
 import hashlib
 import json
 import os
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
-import tomli_w
 
 from armrl.config import to_table
 from armrl.errors import ConfigError, TrainingError
 from armrl.experiment import METRIC_COLUMNS, Trainer
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the configuration table and the wall time are stored
 NAME = "checkpoint.npz"
 
 
@@ -39,43 +43,110 @@ class CheckpointError(ConfigError):
     """A checkpoint that cannot be used: unreadable, from another run, or another format."""
 
 
+@contextlib.contextmanager
+def atomic_open(path: Path, mode: str = "wb", **kwargs: Any) -> Iterator[IO]:
+    """Write ``path`` atomically: a file object on ``path.tmp`` which, when the block ends
+    without an exception, is flushed, fsynced and renamed over ``path`` (and the folder
+    fsynced, so the rename survives a power cut).
+
+    A reader, or a process killed at any moment, sees the old file or the new one, never
+    a part.  If the block raises, the temporary file is removed and ``path`` is untouched.
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    mode, kwargs
+        As for :func:`open`: ``"wb"``, or ``"w"`` (with e.g. ``newline=""``) for text.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, mode, **kwargs) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    if os.name == "posix":  # folders cannot be opened (nor need fsync) on Windows
+        folder = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)
+        finally:
+            os.close(folder)
+
+
 def fingerprints(trainer: Trainer) -> dict[str, str]:
-    """SHA-256 of the resolved configuration (but its number of cycles, which a resumed
-    run may extend), the URDF file and the scene file."""
-    config = tomli_w.dumps(to_table(dataclasses.replace(trainer.config, cycles=1))).encode()
+    """SHA-256 of the URDF file and of the scene file."""
     arm = Path(trainer.scene.arm.path).read_bytes()
     scene = Path(trainer.scene.path).read_bytes() if trainer.scene.path else b""
     return {
-        name: hashlib.sha256(data).hexdigest()
-        for name, data in (("config", config), ("urdf", arm), ("scene", scene))
+        name: hashlib.sha256(data).hexdigest() for name, data in (("urdf", arm), ("scene", scene))
     }
 
 
-def _state(trainer: Trainer) -> dict[str, np.ndarray]:
+def _state(trainer: Trainer, wall_seconds: float) -> dict[str, np.ndarray]:
     arrays = {f"agent/{k}": np.asarray(v) for k, v in trainer.agent.state().items()}
     arrays |= {f"sampler/{k}": v for k, v in trainer.sampler.state().items()}
     rngs = [g.bit_generator.state for g in trainer.sampler.rngs]
     arrays["sampler/rngs"] = np.array(json.dumps(rngs))
     arrays["cycle"] = np.array(trainer.cycle)
     arrays["total_steps"] = np.array(trainer.total_steps)
+    arrays["wall_seconds"] = np.array(float(wall_seconds))
     for col in METRIC_COLUMNS:
         arrays[f"rows/{col}"] = np.array([row[col] for row in trainer.rows])
     arrays["format_version"] = np.array(FORMAT_VERSION)
+    arrays["config"] = np.array(json.dumps(to_table(trainer.config)))
     for name, digest in fingerprints(trainer).items():
         arrays[f"fingerprint/{name}"] = np.array(digest)
     return arrays
 
 
-def write_checkpoint(run: Path, trainer: Trainer) -> Path:
-    """Write ``run/checkpoint.npz`` atomically; return its path."""
+def write_checkpoint(run: Path, trainer: Trainer, wall_seconds: float) -> Path:
+    """Write ``run/checkpoint.npz`` atomically; return its path.
+
+    Parameters
+    ----------
+    run
+        The run directory.
+    trainer
+        The run, between two cycles.
+    wall_seconds
+        Training wall time of the run so far, summed over its sessions.
+    """
     path = run / NAME
-    tmp = run / (NAME + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **_state(trainer))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with atomic_open(path) as fh:
+        np.savez(fh, **_state(trainer, wall_seconds))
     return path
+
+
+def _flat(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            out |= _flat(value, f"{prefix}{key}.")
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _show(table: dict[str, Any], key: str) -> str:
+    return json.dumps(table[key]) if key in table else "unset"
+
+
+def config_differences(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
+    """The keys in which two configuration tables differ, each as ``key: A in the checkpoint,
+    B in this run`` (``unset`` for a missing key); ``cycles`` is not compared, since a
+    resumed run may train on past its planned number of cycles."""
+    a, b = _flat(saved), _flat(current)
+    unset = object()
+    return [
+        f"{key}: {_show(a, key)} in the checkpoint, {_show(b, key)} in this run"
+        for key in sorted((a.keys() | b.keys()) - {"cycles"})
+        if a.get(key, unset) != b.get(key, unset)
+    ]
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
@@ -88,14 +159,20 @@ def _read(path: Path) -> dict[str, np.ndarray]:
         raise CheckpointError(f"{path}: truncated or corrupted checkpoint ({exc})") from None
 
 
-def restore_checkpoint(run: Path, trainer: Trainer) -> None:
+def restore_checkpoint(run: Path, trainer: Trainer) -> float:
     """Load ``run/checkpoint.npz`` into a freshly built ``trainer`` of the same run.
+
+    Returns
+    -------
+    float
+        The run's training wall time up to the checkpoint (seconds, all sessions).
 
     Raises
     ------
     CheckpointError
         Naming the file and the mismatch: unreadable, another format version, another
-        configuration, URDF or scene, or arrays of the wrong shape.
+        configuration (naming the differing keys and both values), URDF or scene, or
+        arrays of the wrong shape.
     """
     path = run / NAME
     arrays = _read(path)
@@ -105,13 +182,15 @@ def restore_checkpoint(run: Path, trainer: Trainer) -> None:
             raise CheckpointError(
                 f"{path}: format version {version}, this armrl reads version {FORMAT_VERSION}"
             )
+        diffs = config_differences(json.loads(str(arrays["config"])), to_table(trainer.config))
+        if diffs:
+            raise CheckpointError(
+                f"{path}: was written for another configuration than this run's: "
+                + "; ".join(diffs)
+            )
         for name, digest in fingerprints(trainer).items():
             if str(arrays[f"fingerprint/{name}"]) != digest:
-                what = {
-                    "config": "configuration (config.toml)",
-                    "urdf": "URDF",
-                    "scene": "scene file",
-                }[name]
+                what = {"urdf": "URDF", "scene": "scene file"}[name]
                 raise CheckpointError(f"{path}: was written for another {what} than this run's")
         trainer.agent.load_state(
             {k.removeprefix("agent/"): v for k, v in arrays.items() if k.startswith("agent/")}
@@ -123,14 +202,16 @@ def restore_checkpoint(run: Path, trainer: Trainer) -> None:
             generator.bit_generator.state = state
         trainer.cycle = int(arrays["cycle"])
         trainer.total_steps = int(arrays["total_steps"])
+        wall_seconds = float(arrays["wall_seconds"])
         columns = {col: arrays[f"rows/{col}"].tolist() for col in METRIC_COLUMNS}
     except CheckpointError:
         raise
-    except (KeyError, ValueError, TypeError) as exc:
+    except (KeyError, ValueError, TypeError, AttributeError) as exc:
         raise CheckpointError(f"{path}: does not match this run ({exc})") from None
     trainer.rows = [
         {col: columns[col][k] for col in METRIC_COLUMNS} for k in range(len(columns["cycle"]))
     ]
+    return wall_seconds
 
 
 def check_finite(trainer: Trainer, run: Path) -> None:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import shutil
 import signal
 import sys
 import time
@@ -56,15 +55,10 @@ def _override(table: dict, assignment: str) -> None:
 
 
 def _train_config(args: argparse.Namespace):
+    from armrl.config import read_toml
     from armrl.experiment import config_from_table
 
-    table: dict = {}
-    if args.config:
-        with open(args.config, "rb") as fh:
-            try:
-                table = tomllib.load(fh)
-            except tomllib.TOMLDecodeError as exc:
-                raise ConfigError(f"{args.config}: invalid TOML: {exc}") from None
+    table = read_toml(Path(args.config)) if args.config else {}
     for name in ("cycles", "trials", "seeds", "seed", "threads"):
         if getattr(args, name) is not None:
             table[name] = getattr(args, name)
@@ -143,50 +137,88 @@ class _StopRequests:
             raise KeyboardInterrupt()
 
 
+# options of `armrl train` that a resumed run takes from its config.toml instead
+RESUME_FIXED = {
+    "experiment": "EXPERIMENT",
+    "trials": "--trials",
+    "seeds": "--seeds",
+    "seed": "--seed",
+    "threads": "--threads",
+    "scene": "--scene",
+    "urdf": "--urdf",
+    "config": "--config",
+    "table1": "--table1",
+    "set": "--set",
+    "out": "--out",
+    "force": "--force",
+}
+
+
 def _start_run(args: argparse.Namespace):
-    """The trainer and run directory of ``armrl train``: new, or resumed from a checkpoint."""
-    from armrl.checkpoint import restore_checkpoint
-    from armrl.experiment import Trainer, default_out
-    from armrl.runs import read_config, write_config
+    """The trainer, run directory and training wall time so far of ``armrl train``: a new
+    run, or one resumed from its checkpoint (from cycle 0 if it was stopped before one)."""
+    from armrl.experiment import default_out
+    from armrl.runs import (
+        RUN_FILES,
+        clear_run,
+        make_trainer,
+        read_config,
+        resume_run,
+        write_config,
+    )
 
     if args.resume:
+        given = [
+            option
+            for name, option in RESUME_FIXED.items()
+            if getattr(args, name) is not None and getattr(args, name) is not False
+        ]
+        if given:
+            raise ConfigError(
+                f"--resume continues {args.resume} with its own config.toml: "
+                f"{', '.join(given)} cannot be given with it (only --cycles, to train on past "
+                "the planned number of cycles, and --view)"
+            )
         out = Path(args.resume)
         config = read_config(out)
         if args.cycles is not None:  # train on past the planned number of cycles
             config = dataclasses.replace(config, cycles=args.cycles)
-        trainer = Trainer(config)
-        restore_checkpoint(out, trainer)
-        write_config(out, config)
-        print(f"armrl train: resuming {out} after cycle {trainer.cycle} of {config.cycles}")
-        return trainer, out
+        trainer, wall = resume_run(out, config)
+        if trainer.cycle:
+            print(f"armrl train: resuming {out} after cycle {trainer.cycle} of {config.cycles}")
+        else:
+            print(f"armrl train: {out} stopped before its first checkpoint; starting at cycle 0")
+        return trainer, out, wall
     if args.experiment is None:
         raise ConfigError("armrl train: name an EXPERIMENT, or --resume a run directory")
     config = _train_config(args)
     out = Path(args.out) if args.out else default_out(config.experiment)
-    if (out / "config.toml").exists() and not args.force:
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    if any((out / name).exists() for name in RUN_FILES) and not args.force:
         raise ConfigError(
             f"{out} already holds a run; use --resume to continue it or --force to overwrite it"
         )
-    trainer = Trainer(config)
+    trainer = make_trainer(config)
     if args.force and out.exists():
-        shutil.rmtree(out)
+        clear_run(out)
     out.mkdir(parents=True, exist_ok=True)
     write_config(out, config)
     print(
         f"armrl train {config.experiment}: {config.seeds} seed(s) x {config.cycles} cycle(s) "
         f"x {config.trials} trials -> {out}"
     )
-    return trainer, out
+    return trainer, out, 0.0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from armrl.checkpoint import check_finite, write_checkpoint
-    from armrl.runs import write_agents, write_metrics, write_summary
+    from armrl.runs import save_cycle, write_summary
 
-    trainer, out = _start_run(args)
+    trainer, out, wall = _start_run(args)
     config = trainer.config
     stops = _StopRequests().__enter__()
     view = None
+    in_cycle = False
     try:
         if args.view:
             from armrl.viewer import train_view
@@ -197,12 +229,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         while trainer.cycle < config.cycles:
             every = PROGRESS_STEPS if view is None else 1  # the live view says when it wants
             on_step = _progress(trainer, started, every, stops.check, show_rate=view is None)
+            in_cycle = True
             rows = trainer.run_cycle(on_step if view is None else view.callback(on_step), every)
-            stops.check()
-            check_finite(trainer, out)
-            write_checkpoint(out, trainer)
-            write_metrics(out, trainer.rows)
-            write_agents(out, trainer)
+            save_cycle(out, trainer, wall + time.perf_counter() - started)
+            in_cycle = False
             rate = (trainer.total_steps - steps_before) / (time.perf_counter() - started)
             mean = {k: np.mean([r[k] for r in rows]) for k in rows[0] if k != "experiment"}
             if sys.stderr.isatty():
@@ -214,11 +244,17 @@ def cmd_train(args: argparse.Namespace) -> int:
                 f"{rate:9.0f} steps/s",
                 flush=True,
             )
+            stops.check()  # a signal that came after the cycle's last step: the cycle is kept
     except KeyboardInterrupt as exc:
         name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
+        when = f"during cycle {trainer.cycle + 1}" if in_cycle else f"after cycle {trainer.cycle}"
+        kept = (
+            f"the checkpoint after cycle {trainer.cycle} is kept"
+            if trainer.cycle
+            else "no cycle had ended, so there is no checkpoint yet"
+        )
         print(
-            f"\narmrl train: stopped by {name} during cycle {trainer.cycle + 1}; the "
-            f"checkpoint after cycle {trainer.cycle} is kept. Resume with:\n"
+            f"\narmrl train: stopped by {name} {when}; {kept}. Resume with:\n"
             f"  armrl train --resume {out}",
             file=sys.stderr,
         )
@@ -227,7 +263,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         stops.__exit__()
         if view is not None:
             view.close()
-    summary = write_summary(out, trainer, time.perf_counter() - started)
+    summary = write_summary(out, trainer, wall + time.perf_counter() - started)
     print(
         f"done in {summary['wall_seconds']:.1f} s, {summary['steps_per_second']:.0f} steps/s, "
         f"memory {summary['memory_bytes'] / 1024:.0f} KiB per agent; wrote {out}"
@@ -471,7 +507,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume",
         metavar="RUN_DIR",
-        help="continue a run from its last checkpoint (its own config.toml)",
+        help="continue a run from its last checkpoint, with its own config.toml (only "
+        "--cycles may change: train on past the planned number)",
     )
     p.add_argument("--cycles", type=int)
     p.add_argument("--trials", type=int, help="trials per cycle (default 5000)")
@@ -493,7 +530,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="override one key, e.g. --set agent.beta=0.0005 (repeatable)",
     )
     p.add_argument("--out", help="run directory (default runs/EXPERIMENT-TIMESTAMP)")
-    p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite an existing run directory (one that holds only armrl's run files)",
+    )
     p.add_argument("--view", action="store_true", help="watch lane 0 learn in the browser")
     p.add_argument("--view-host", default="127.0.0.1", help="address the viewer listens on")
     p.set_defaults(func=cmd_train)
@@ -537,7 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(Gymnasium's Reacher-v5 on MuJoCo, PyBullet on the same URDF); print the rates, "
         "their ratios, the targets and the memory per agent.",
     )
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--json", action="store_true", help="print only the JSON, not the table")
     p.add_argument("--quick", action="store_true", help="short measurements (a few seconds)")
     p.set_defaults(func=cmd_bench)
 
@@ -635,7 +676,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="a grid / random sweep over config keys and seeds")
     p.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (see sweeps/example.toml)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--address", help="Ray cluster address (e.g. auto); default: a local Ray")
+    p.add_argument(
+        "--address",
+        help="Ray cluster address (auto, HOST:6379, ray://...), with --backend ray only (an "
+        "error otherwise); default: a new local Ray instance",
+    )
     p.add_argument("--out", help="sweep directory (default runs/sweep-STEM)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out")
     p.add_argument(

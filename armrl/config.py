@@ -4,6 +4,11 @@ Every configuration in armrl is a frozen dataclass whose fields carry their
 checks in ``metadata``.  :func:`from_table` builds one from a TOML table and
 raises an error naming the offending key (``sim.dt``) for unknown keys, wrong
 types and values out of range, so that a typo never passes silently.
+
+Checks that relate several fields of one dataclass live in its ``__post_init__``,
+which raises :class:`~armrl.errors.ConfigError` with a message that starts with the
+field's own name (``sigma_min: ...``); :func:`from_table` puts the table's key in
+front (``agent.sigma_min: ...``).
 """
 
 from __future__ import annotations
@@ -135,8 +140,8 @@ def from_table(
     Raises
     ------
     error
-        Naming the full key, for unknown keys, missing required keys, wrong types
-        and out-of-range values.
+        Naming the full key, for unknown keys, missing required keys, wrong types,
+        out-of-range values and the checks of the dataclass's ``__post_init__``.
     """
     where = prefix or "top level"
     if not isinstance(table, dict):
@@ -159,7 +164,10 @@ def from_table(
         value = _coerce(table[name], hints[name], key, error)
         _check_range(value, f, key, error)
         kwargs[name] = value
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:  # a check between fields, in __post_init__
+        raise error(f"{prefix}.{exc}" if prefix else str(exc)) from None
 
 
 def to_table(obj: Any) -> dict[str, Any]:

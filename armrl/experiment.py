@@ -90,6 +90,18 @@ class TrainConfig:
     urdf: str = field("", doc="URDF to use instead of the scene's")
     agent: AgentConfig = field(AgentConfig())
 
+    def __post_init__(self) -> None:
+        """The learner and the control mode must be the experiment's (Table 1)."""
+        kind, control = TABLE1[self.experiment]["kind"], CONTROL[self.experiment]
+        if self.agent.kind != kind:
+            raise ConfigError(
+                f"agent.kind: experiment {self.experiment} uses {kind!r}, got {self.agent.kind!r}"
+            )
+        if self.control != control:
+            raise ConfigError(
+                f"control: experiment {self.experiment} uses {control!r}, got {self.control!r}"
+            )
+
 
 def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
     """The configuration of one of the four experiments.

@@ -7,10 +7,17 @@ A run directory holds
 ``metrics.csv``
     One row per seed per cycle (columns :data:`~armrl.experiment.METRIC_COLUMNS`).
 ``summary.json``
-    Final figures per seed, ``memory_bytes`` per agent, wall time, steps per second.
+    Final figures per seed, ``memory_bytes`` per agent, the training wall time (summed
+    over the sessions of a resumed run) and steps per second over it.
 ``agents.npz``
     The learned agents of every lane (weights, eligibility queues, random streams),
     read back with ``allow_pickle=False``.
+``checkpoint.npz``
+    Everything needed to continue the run exactly (:mod:`armrl.checkpoint`).
+
+Every file is written atomically (:func:`armrl.checkpoint.atomic_open`).  After each
+cycle the checkpoint is written first, then ``metrics.csv`` and ``agents.npz``; the
+checkpoint is the reference, and resuming rewrites the other two from it.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import os
+import time
 import tomllib
 from pathlib import Path
 
@@ -26,17 +33,28 @@ import numpy as np
 import tomli_w
 
 from armrl.agents import make_agent
+from armrl.checkpoint import (
+    NAME,
+    CheckpointError,
+    atomic_open,
+    check_finite,
+    restore_checkpoint,
+    write_checkpoint,
+)
 from armrl.config import to_table
-from armrl.errors import ConfigError
+from armrl.errors import ConfigError, SceneError
 from armrl.experiment import METRIC_COLUMNS, TrainConfig, Trainer, config_from_table
 from armrl.scene import Scene, load_scene
+from armrl.sim import sample_starts
 
 FORMAT_VERSION = 1
+RUN_FILES = ("config.toml", "metrics.csv", "summary.json", "agents.npz", NAME)
 
 
 def write_config(out: Path, config: TrainConfig) -> None:
-    """Write ``config.toml``."""
-    (out / "config.toml").write_text(tomli_w.dumps(to_table(config)))
+    """Write ``config.toml`` atomically."""
+    with atomic_open(out / "config.toml", "w") as fh:
+        fh.write(tomli_w.dumps(to_table(config)))
 
 
 def read_config(run: Path) -> TrainConfig:
@@ -55,18 +73,14 @@ def read_config(run: Path) -> TrainConfig:
 
 
 def write_metrics(out: Path, rows: list[dict]) -> None:
-    """Write ``metrics.csv`` atomically (temporary file, flushed, renamed)."""
-    tmp = out / "metrics.csv.tmp"
-    with open(tmp, "w", newline="") as fh:
+    """Write ``metrics.csv`` atomically."""
+    with atomic_open(out / "metrics.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS)
         writer.writeheader()
         for row in rows:
             writer.writerow(
                 {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
             )
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, out / "metrics.csv")
 
 
 def read_metrics(run: Path) -> list[dict]:
@@ -81,17 +95,13 @@ def read_metrics(run: Path) -> list[dict]:
 
 
 def write_agents(out: Path, trainer: Trainer) -> None:
-    """Write ``agents.npz`` atomically (temporary file, flushed, renamed)."""
+    """Write ``agents.npz`` atomically."""
     arrays = {k: np.asarray(v) for k, v in trainer.agent.state().items()}
     arrays["seeds"] = trainer.seeds
     arrays["format_version"] = np.array(FORMAT_VERSION)
     arrays["kind"] = np.array(trainer.agent.kind)
-    tmp = out / "agents.npz.tmp"
-    with open(tmp, "wb") as fh:
+    with atomic_open(out / "agents.npz") as fh:
         np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, out / "agents.npz")
 
 
 def load_agents(run: Path, config: TrainConfig, scene: Scene):
@@ -121,7 +131,12 @@ def load_agents(run: Path, config: TrainConfig, scene: Scene):
 
 
 def write_summary(out: Path, trainer: Trainer, wall: float) -> dict:
-    """Write ``summary.json`` and return it."""
+    """Write ``summary.json`` atomically and return it.
+
+    ``wall`` is the run's training wall time summed over its sessions (the checkpoint
+    carries it across a resume); ``steps_per_second`` is ``total_steps / wall``, the speed
+    of the whole run.  A cycle cut short by a kill counts neither its time nor its steps.
+    """
     cfg = trainer.config
     last = {int(r["seed"]): r for r in trainer.rows if r["cycle"] == trainer.cycle}
     summary = {
@@ -142,7 +157,8 @@ def write_summary(out: Path, trainer: Trainer, wall: float) -> dict:
         "total_steps": trainer.total_steps,
         "config": dataclasses.asdict(cfg),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    with atomic_open(out / "summary.json", "w") as fh:
+        fh.write(json.dumps(summary, indent=2))
     return summary
 
 
@@ -153,6 +169,102 @@ def load_run(run: Path) -> tuple[TrainConfig, Scene, object]:
     return config, scene, load_agents(run, config, scene)
 
 
+def make_trainer(config: TrainConfig) -> Trainer:
+    """A new :class:`~armrl.experiment.Trainer`, after checking that its scene has valid
+    random starts.
+
+    Raises
+    ------
+    armrl.SceneError
+        If no collision-free start away from the destination is found (obstacles that
+        fill the workspace).  The check draws from a generator of its own, so the run's
+        random streams are untouched.
+    """
+    trainer = Trainer(config)
+    try:
+        sample_starts(trainer.sim, np.random.default_rng(0), 1)
+    except RuntimeError as exc:
+        raise SceneError(f"{trainer.scene.path or 'scene'}: {exc}") from None
+    return trainer
+
+
+def resume_run(out: Path, config: TrainConfig) -> tuple[Trainer, float]:
+    """The trainer of run directory ``out`` at its last checkpoint, and the run's training
+    wall time up to it; ``config.toml`` is (re)written with ``config``.
+
+    With a ``checkpoint.npz`` the run is restored from it
+    (:func:`armrl.checkpoint.restore_checkpoint`, which refuses a checkpoint of another
+    configuration), and ``metrics.csv`` and ``agents.npz`` are rewritten from it: a kill
+    after a cycle's checkpoint but before those files left them a cycle behind.  Without
+    one, the run was stopped before its first cycle ended and starts from cycle 0, exactly
+    as a new run.
+
+    Raises
+    ------
+    armrl.checkpoint.CheckpointError
+        For an unusable checkpoint, or none beside a ``metrics.csv`` or ``agents.npz``
+        (it was lost: those files are never written before it).
+    armrl.ConfigError
+        If ``config.cycles`` is below the cycles the checkpoint has already trained.
+    """
+    trainer = make_trainer(config)
+    if not (out / NAME).exists():
+        kept = [name for name in ("metrics.csv", "agents.npz") if (out / name).exists()]
+        if kept:
+            raise CheckpointError(
+                f"{out / NAME}: missing beside {' and '.join(kept)}: the checkpoint was lost, "
+                "so the run cannot be resumed (start it over with armrl train --force)"
+            )
+        write_config(out, config)
+        return trainer, 0.0
+    wall = restore_checkpoint(out, trainer)
+    if config.cycles < trainer.cycle:
+        raise ConfigError(
+            f"cycles: {config.cycles} is fewer than the {trainer.cycle} cycles that "
+            f"{out / NAME} has already trained"
+        )
+    write_config(out, config)
+    write_metrics(out, trainer.rows)
+    write_agents(out, trainer)
+    return trainer, wall
+
+
+def save_cycle(out: Path, trainer: Trainer, wall: float) -> None:
+    """After a cycle: check the weights are finite, then write the checkpoint (with the
+    run's training wall time ``wall``), ``metrics.csv`` and ``agents.npz``.
+
+    Raises
+    ------
+    armrl.TrainingError
+        For non-finite weights, before anything is written (the last good checkpoint stays).
+    """
+    check_finite(trainer, out)
+    write_checkpoint(out, trainer, wall)
+    write_metrics(out, trainer.rows)
+    write_agents(out, trainer)
+
+
+def clear_run(out: Path) -> None:
+    """Delete the run in ``out`` (``armrl train --force``), refusing a directory that holds
+    anything but armrl's own run files (:data:`RUN_FILES` and their temporary files).
+
+    Raises
+    ------
+    armrl.ConfigError
+        Naming the unexpected entries; nothing is deleted.
+    """
+    own = set(RUN_FILES) | {f"{name}.tmp" for name in RUN_FILES}
+    entries = sorted(out.iterdir())
+    unexpected = [p.name for p in entries if p.name not in own or p.is_dir()]
+    if unexpected:
+        raise ConfigError(
+            f"--force: {out} does not look like an armrl run directory; it also holds "
+            f"{', '.join(unexpected)}. Nothing was deleted; choose another --out"
+        )
+    for path in entries:
+        path.unlink()
+
+
 def train_run(
     out: Path,
     config: TrainConfig,
@@ -160,10 +272,9 @@ def train_run(
 ) -> dict:
     """Train the run directory ``out`` to ``config.cycles`` cycles; return its summary.
 
-    The directory is created if needed.  If it holds a ``checkpoint.npz`` training
-    resumes from it exactly (:func:`armrl.checkpoint.restore_checkpoint`, which refuses a
-    checkpoint of another configuration); otherwise it starts from cycle 0.  After every
-    cycle the checkpoint, ``metrics.csv`` and ``agents.npz`` are written, as by
+    The directory is created if needed.  Training resumes from its checkpoint exactly, or
+    starts from cycle 0 if it has none (:func:`resume_run`).  After every cycle the
+    checkpoint, ``metrics.csv`` and ``agents.npz`` are written (:func:`save_cycle`), as by
     ``armrl train``; ``summary.json`` is written at the end.
 
     Parameters
@@ -180,23 +291,13 @@ def train_run(
     dict
         The summary written to ``summary.json``.
     """
-    import time
-
-    from armrl.checkpoint import NAME, check_finite, restore_checkpoint, write_checkpoint
-
     out = Path(out)
-    trainer = Trainer(config)
     out.mkdir(parents=True, exist_ok=True)
-    if (out / NAME).exists():
-        restore_checkpoint(out, trainer)
-    write_config(out, config)
+    trainer, wall = resume_run(out, config)
     started = time.perf_counter()
     while trainer.cycle < config.cycles:
         rows = trainer.run_cycle()
-        check_finite(trainer, out)
-        write_checkpoint(out, trainer)
-        write_metrics(out, trainer.rows)
-        write_agents(out, trainer)
+        save_cycle(out, trainer, wall + time.perf_counter() - started)
         if on_cycle is not None:
             on_cycle(trainer, rows)
-    return write_summary(out, trainer, time.perf_counter() - started)
+    return write_summary(out, trainer, wall + time.perf_counter() - started)

@@ -22,6 +22,9 @@ them share a cell) and controlled weights, rewards and terminal flags:
 * The ``active`` mask: inactive lanes neither draw (random stream unchanged) nor
   learn, and do not change what the active lanes do.
 * AHC's greedy action is ``mu`` and actions are not clipped by the agent.
+* :class:`AgentConfig` refuses contradictory values (an empty Q action set, ``q_init``
+  low above high, a sigma floor above its cap) with a :class:`ConfigError` naming the
+  key, prefixed with the table's (``agent.``) when built from a table.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ import pytest
 
 from armrl.agents import AgentConfig, AHCAgent, QAgent, make_agent
 from armrl.cmac import CMACConfig
+from armrl.config import from_table
+from armrl.errors import ConfigError
 
 LOWER = np.array([-1.0, -1.0])
 UPPER = np.array([1.0, 1.0])
@@ -410,5 +415,31 @@ def test_make_agent_and_state_roundtrip():
         np.testing.assert_array_equal(b.state()[k], v)
     with pytest.raises(ValueError, match="shape"):
         ahc(2).load_state(a.state())
-    with pytest.raises(ValueError, match="action set"):
+    with pytest.raises(ConfigError, match="^actions: a Q agent"):
         QAgent(AgentConfig(kind="q", cmac=TINY), LOWER, UPPER, np.arange(1))
+
+
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"kind": "q"}, r"^actions: a Q agent \(kind = 'q'\) needs a non-empty action set"),
+        ({"q_init": (0.2, 0.1)}, r"^q_init: low must not exceed high, got \[0.2, 0.1\]"),
+        ({"sigma_start": 1.0, "sigma_min": 0.5, "sigma_max": 0.2}, r"^sigma_min: .* 0.5 .* 0.2"),
+        (
+            {"sigma_start": 1.0, "sigma_min": 2.0},
+            r"^sigma_min: the sigma floor 2 exceeds the cap 1",
+        ),
+        ({"sigma_start": 1.0, "sigma_max": 0.001}, r"^sigma_max: the sigma floor 0.01 exceeds"),
+    ],
+)
+def test_agent_config_refuses_contradictory_values(values, message):
+    with pytest.raises(ConfigError, match=message):
+        AgentConfig(**values)
+    # from a table, the key is named in full
+    with pytest.raises(ConfigError, match=r"^agent\." + message.removeprefix("^")):
+        from_table(AgentConfig, values, "agent")
+
+
+def test_agent_config_accepts_equal_bounds():
+    assert AgentConfig(sigma_start=1.0, sigma_min=0.3, sigma_max=0.3).sigma_bounds == (0.3, 0.3)
+    assert AgentConfig(kind="q", actions=(0.0,), q_init=(0.1, 0.1)).q_init == (0.1, 0.1)

@@ -1,13 +1,20 @@
 """Reliability: crash-safe checkpoints, exact resume, signals, bad files, numerical faults.
 
 The kill test runs real ``armrl train`` subprocesses, kills them with SIGKILL at
-random moments (during a cycle, between cycles, in the middle of a checkpoint
-write), resumes them and requires the same ``metrics.csv`` and weights, bit for
-bit, as a run that was never interrupted.
+random moments once they have written their ``config.toml`` (before the first
+checkpoint, during a cycle, between cycles, in the middle of a checkpoint
+write), resumes every one of them with ``--resume`` and
+requires the same ``metrics.csv`` and weights, bit for bit, as a run that was
+never interrupted.  In-process tests place SIGINT exactly: during cycle 1 (no
+checkpoint yet) and after a cycle's last step (the cycle is kept).  Resuming
+rewrites ``metrics.csv`` and ``agents.npz`` from the checkpoint; a checkpoint of
+another configuration is refused naming the keys; ``--force`` only deletes a
+directory of armrl's own run files; every run file is written atomically.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import signal
@@ -22,10 +29,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from armrl import SceneError, URDFError
-from armrl.checkpoint import NAME, restore_checkpoint, write_checkpoint
+from armrl.checkpoint import (
+    FORMAT_VERSION,
+    NAME,
+    CheckpointError,
+    atomic_open,
+    restore_checkpoint,
+    write_checkpoint,
+)
 from armrl.cli import main
 from armrl.config import read_toml
 from armrl.experiment import Trainer, preset
+from armrl.runs import read_config, train_run, write_config, write_summary
 from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
 
 ARGS = ["q-tor", "--cycles", "6", "--trials", "400", "--seeds", "2", "--seed", "11"]
@@ -62,19 +77,21 @@ def reference(tmp_path_factory) -> tuple[Path, float]:
 
 @pytest.mark.slow
 def test_kill_minus_nine_at_random_moments_then_resume_is_exact(reference, tmp_path):
+    """Kills at random moments once the run exists (its config.toml is written, so that
+    ``--resume`` applies); the first one at once, before the first checkpoint."""
     ref, wall = reference
     rng = np.random.default_rng(2)
-    moments = sorted(rng.uniform(0.2, 0.95, 4) * wall)
-    for k, moment in enumerate(moments):
+    fractions = [0.0, *sorted(rng.uniform(0.1, 0.95, 3))]
+    for k, fraction in enumerate(fractions):
         out = tmp_path / f"run{k}"
+        started = time.perf_counter()
         proc = _train(out, *ARGS)
-        time.sleep(moment)
+        while not (out / "config.toml").exists() and proc.poll() is None:
+            time.sleep(0.005)
+        time.sleep(fraction * max(wall - (time.perf_counter() - started), 0.0))
         proc.send_signal(signal.SIGKILL)
         proc.communicate()
-        if (out / NAME).exists():
-            resumed = _train(out, "--resume", str(out))
-        else:  # killed before the first checkpoint: nothing to resume, start again
-            resumed = _train(out, *ARGS, "--force")
+        resumed = _train(out, "--resume", str(out))  # from cycle 0 if there is no checkpoint
         _, err = resumed.communicate(timeout=300)
         assert resumed.returncode == 0, err
         _same_run(ref, out)
@@ -108,8 +125,9 @@ def _small_run(tmp_path: Path, name: str = "run", experiment: str = "q-tor") -> 
     return out
 
 
-def _files(run: Path) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in sorted(run.iterdir())}
+def _files(run: Path) -> dict[str, bytes | None]:
+    """Every entry of ``run`` and, for files, its contents."""
+    return {p.name: p.read_bytes() if p.is_file() else None for p in sorted(run.iterdir())}
 
 
 @pytest.mark.parametrize("damage", ["truncate", "garbage", "empty"])
@@ -133,16 +151,26 @@ def test_a_checkpoint_of_another_run_is_refused(tmp_path, capsys):
     shutil.copy(q_run / NAME, a_run / NAME)
     before = _files(a_run)
     assert main(["train", "--resume", str(a_run), "--cycles", "3"]) == 2
-    assert "another configuration" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "another configuration" in err and str(a_run / NAME) in err
+    assert 'experiment: "q-tor" in the checkpoint, "ahc-tor" in this run' in err
+    assert 'agent.kind: "q" in the checkpoint, "ahc" in this run' in err
+    assert 'control: "torque" in the checkpoint, "torque"' not in err  # only what differs
     assert _files(a_run) == before
 
 
 def test_a_changed_config_or_arm_or_format_is_refused(tmp_path, capsys, monkeypatch):
     run = _small_run(tmp_path)
     config = (run / "config.toml").read_text()
-    (run / "config.toml").write_text(config.replace("beta = 0.5", "beta = 0.25"))
+    changed = config.replace("beta = 0.5", "beta = 0.25").replace("gamma = 0.95", "")
+    (run / "config.toml").write_text(changed)
+    before = _files(run)
     assert main(["train", "--resume", str(run)]) == 2
-    assert "another configuration" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "another configuration" in err
+    assert "agent.beta: 0.5 in the checkpoint, 0.25 in this run" in err
+    assert "agent.gamma" not in err  # a dropped key takes its (equal) preset value
+    assert _files(run) == before
     (run / "config.toml").write_text(config)
 
     trainer = Trainer(preset("q-tor", cycles=2, trials=30, seeds=2))
@@ -153,7 +181,13 @@ def test_a_changed_config_or_arm_or_format_is_refused(tmp_path, capsys, monkeypa
     with pytest.raises(ValueError, match="format version 99"):
         restore_checkpoint(run, trainer)
 
-    arrays["format_version"] = np.array(1)
+    arrays["format_version"] = np.array(1)  # the layout before the config table was stored
+    np.savez(run / NAME, **arrays)
+    wanted = f"format version 1, this armrl reads version {FORMAT_VERSION}"
+    with pytest.raises(CheckpointError, match=wanted):
+        restore_checkpoint(run, trainer)
+
+    arrays["format_version"] = np.array(FORMAT_VERSION)
     arrays["fingerprint/urdf"] = np.array("0" * 64)
     np.savez(run / NAME, **arrays)
     with pytest.raises(ValueError, match="another URDF"):
@@ -205,11 +239,215 @@ def test_non_finite_weights_stop_training_and_keep_the_last_good_checkpoint(
 def test_write_checkpoint_leaves_no_partial_file(tmp_path):
     trainer = Trainer(preset("q-pos", cycles=1, trials=5, seeds=1))
     trainer.run_cycle()
-    write_checkpoint(tmp_path, trainer)
+    write_checkpoint(tmp_path, trainer, 1.5)
     assert sorted(p.name for p in tmp_path.iterdir()) == [NAME]
     fresh = Trainer(preset("q-pos", cycles=1, trials=5, seeds=1))
-    restore_checkpoint(tmp_path, fresh)
+    assert restore_checkpoint(tmp_path, fresh) == 1.5  # the wall time up to the checkpoint
     assert fresh.rows == trainer.rows and fresh.cycle == 1
+
+
+def _sigint(monkeypatch, cycle: int, during: bool) -> None:
+    """Make ``armrl train`` (in this process) receive SIGINT in ``cycle``: at its first
+    progress call (``during``) or just after its last step, once ``run_cycle`` returned."""
+    original = Trainer.run_cycle
+
+    def run_cycle(self, on_step=None, every=1):
+        if during and self.cycle + 1 == cycle:
+
+            def interrupted(trials, successes):
+                signal.raise_signal(signal.SIGINT)
+                return on_step(trials, successes)
+
+            return original(self, interrupted, every)
+        rows = original(self, on_step, every)
+        if not during and self.cycle == cycle:
+            signal.raise_signal(signal.SIGINT)
+        return rows
+
+    monkeypatch.setattr(Trainer, "run_cycle", run_cycle)
+
+
+def test_sigint_before_the_first_checkpoint_then_resume_is_exact(tmp_path, capsys, monkeypatch):
+    ref = _small_run(tmp_path, "ref")
+    run = tmp_path / "run"
+    argv = ["train", "q-tor", "--cycles", "2", "--trials", "30", "--seeds", "2"]
+    with monkeypatch.context() as patch:
+        _sigint(patch, cycle=1, during=True)
+        assert main(argv + ["--out", str(run)]) == 130
+    err = capsys.readouterr().err
+    assert "stopped by SIGINT during cycle 1; no cycle had ended" in err
+    assert f"armrl train --resume {run}" in err
+    assert sorted(p.name for p in run.iterdir()) == ["config.toml"]  # no checkpoint yet
+    assert main(["train", "--resume", str(run)]) == 0
+    assert "starting at cycle 0" in capsys.readouterr().out
+    _same_run(ref, run)
+
+
+def test_a_signal_after_a_cycles_last_step_keeps_the_cycle(tmp_path, capsys, monkeypatch):
+    ref = _small_run(tmp_path, "ref")
+    run = tmp_path / "run"
+    argv = ["train", "q-tor", "--cycles", "2", "--trials", "30", "--seeds", "2"]
+    with monkeypatch.context() as patch:
+        _sigint(patch, cycle=1, during=False)
+        assert main(argv + ["--out", str(run)]) == 130
+    err = capsys.readouterr().err
+    assert "stopped by SIGINT after cycle 1; the checkpoint after cycle 1 is kept" in err
+    with np.load(run / NAME) as data:
+        assert int(data["cycle"]) == 1  # the completed cycle was not thrown away
+    assert main(["train", "--resume", str(run)]) == 0
+    assert f"resuming {run} after cycle 1 of 2" in capsys.readouterr().out
+    _same_run(ref, run)
+
+
+@pytest.mark.parametrize("via", ["cli", "train_run"])
+def test_resume_rewrites_stale_metrics_and_agents(tmp_path, capsys, via):
+    """A kill after the last cycle's checkpoint but before metrics.csv and agents.npz were
+    rewritten left them a cycle behind; resuming rewrites both from the checkpoint."""
+    ref = _small_run(tmp_path, "ref")
+    run = tmp_path / "run"
+    shutil.copytree(ref, run)
+    one = tmp_path / "one"  # the same run, after cycle 1
+    train_run(one, dataclasses.replace(read_config(run), cycles=1))
+    shutil.copy(one / "agents.npz", run / "agents.npz")  # an older agents.npz
+    lines = (run / "metrics.csv").read_text().splitlines(keepends=True)
+    (run / "metrics.csv").write_text("".join(lines[:-1]))  # its last row lost
+    (run / "summary.json").unlink()
+    if via == "cli":
+        assert main(["train", "--resume", str(run)]) == 0
+    else:
+        train_run(run, read_config(run))
+    _same_run(ref, run)
+    assert (run / "summary.json").is_file()
+
+
+def test_a_lost_checkpoint_or_too_few_cycles_are_refused(tmp_path, capsys):
+    run = _small_run(tmp_path)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--cycles", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "cycles: 1 is fewer than the 2 cycles" in err and str(run / NAME) in err
+    (run / NAME).unlink()
+    before = _files(run)
+    assert main(["train", "--resume", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert f"{run / NAME}: missing beside metrics.csv and agents.npz" in err
+    assert _files(run) == before  # not started over
+
+
+@pytest.mark.parametrize(
+    "extra, named",
+    [
+        (["--seeds", "3"], "--seeds"),
+        (["--set", "agent.beta=0.1", "--trials", "5"], "--trials, --set"),
+        (["--seed", "0"], "--seed"),
+        (["--table1"], "--table1"),
+        (["q-tor"], "EXPERIMENT"),
+        (["--out", "elsewhere", "--force"], "--out, --force"),
+    ],
+)
+def test_resume_rejects_the_options_it_would_ignore(tmp_path, capsys, extra, named):
+    run = tmp_path / "run"
+    run.mkdir()
+    write_config(run, preset("q-tor", cycles=1, trials=5))
+    before = _files(run)
+    assert main(["train", "--resume", str(run), *extra]) == 2
+    err = capsys.readouterr().err
+    assert f"{named} cannot be given with it (only --cycles" in err
+    assert _files(run) == before
+
+
+def test_force_only_deletes_an_armrl_run_directory(tmp_path, capsys):
+    run = _small_run(tmp_path)
+    (run / "notes.txt").write_text("mine")
+    (run / "plots").mkdir()
+    (run / f"{NAME}.tmp").write_bytes(b"left by a kill -9")
+    before = _files(run)
+    argv = ["train", "q-tor", "--cycles", "1", "--trials", "10", "--out", str(run), "--force"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "does not look like an armrl run directory" in err and "notes.txt, plots" in err
+    assert "checkpoint.npz.tmp" not in err  # armrl's own temporary file is expected
+    assert _files(run) == before
+    (run / "notes.txt").unlink()
+    (run / "plots").rmdir()
+    assert main(argv) == 0
+    assert sorted(p.name for p in run.iterdir()) == sorted(
+        ["config.toml", "metrics.csv", "summary.json", "agents.npz", NAME]
+    )
+    # an --out that is a file, and a directory with only part of a run, are not written into
+    (tmp_path / "file").write_text("x")
+    assert main(["train", "q-tor", "--out", str(tmp_path / "file")]) == 2
+    assert "is not a directory" in capsys.readouterr().err
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    (partial / "metrics.csv").write_text("rows")
+    assert main(["train", "q-tor", "--out", str(partial)]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+
+
+def test_run_files_are_written_atomically(tmp_path, monkeypatch):
+    trainer = Trainer(preset("q-pos", cycles=1, trials=5, seeds=1))
+    trainer.run_cycle()
+    write_config(tmp_path, trainer.config)
+    write_summary(tmp_path, trainer, 2.0)
+    before = _files(tmp_path)
+
+    def fail(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", fail)
+    other = preset("q-pos", cycles=7, trials=5, seeds=1)
+    with pytest.raises(OSError, match="disk full"):
+        write_config(tmp_path, other)
+    with pytest.raises(OSError, match="disk full"):
+        write_summary(tmp_path, trainer, 3.0)
+    assert _files(tmp_path) == before  # the old files whole, no temporary file left
+    monkeypatch.undo()
+    with pytest.raises(ZeroDivisionError), atomic_open(tmp_path / "config.toml", "w") as fh:
+        fh.write("half")
+        raise ZeroDivisionError  # the writer fails half-way
+    assert _files(tmp_path) == before
+
+
+def test_summary_rate_of_a_resumed_run_covers_the_whole_run(tmp_path):
+    """steps_per_second = total steps / training wall time summed over the sessions (the
+    checkpoint carries the time so far), not the last session's time alone."""
+    run = tmp_path / "run"
+    config = preset("q-tor", cycles=2, trials=20, seeds=1)
+    train_run(run, dataclasses.replace(config, cycles=1))
+    with np.load(run / NAME) as data:
+        arrays = {k: data[k] for k in data.files}
+    assert 0 < float(arrays["wall_seconds"]) < 60
+    arrays["wall_seconds"] = np.array(1000.0)  # as if the first session had lasted 1000 s
+    np.savez(run / NAME, **arrays)
+    started = time.perf_counter()
+    summary = train_run(run, config)
+    session = time.perf_counter() - started
+    with np.load(run / NAME) as data:
+        total = float(data["wall_seconds"])  # up to cycle 2's checkpoint
+    assert 1000 < total <= summary["wall_seconds"] <= 1000 + session + 1e-3
+    rate = summary["total_steps"] / summary["wall_seconds"]
+    assert summary["steps_per_second"] == pytest.approx(rate, abs=0.1)
+    # resuming a finished run trains nothing and keeps the whole run's figures
+    again = train_run(run, config)
+    assert again["wall_seconds"] == pytest.approx(total, abs=0.5)
+    assert again["total_steps"] == summary["total_steps"]
+
+
+def test_a_scene_without_valid_starts_is_a_clear_error(tmp_path, capsys):
+    """Twelve overlapping circles around the base: link 1 touches one at any angle."""
+    lines = [f'urdf = "{data_path("urdf", "two_link.urdf")}"']
+    for a in np.linspace(0.0, 2 * np.pi, 12, endpoint=False):
+        center = [round(0.25 * float(np.cos(a)), 6), round(0.25 * float(np.sin(a)), 6)]
+        lines += ["[[obstacles]]", 'kind = "circle"', f"center = {center}", "radius = 0.1"]
+    scene = tmp_path / "full.toml"
+    scene.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "run"
+    assert main(["train", "q-tor", "--scene", str(scene), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"armrl train: error: {scene.resolve()}: " in err
+    assert "obstacles fill the workspace" in err
+    assert not out.exists()
 
 
 # -- bad scene files: structured mutations get SceneError/URDFError or load ---------------------

@@ -737,3 +737,15 @@ def test_start_sampler_state_round_trip(scene):
     np.testing.assert_array_equal(sim.q, after)
     with pytest.raises(ValueError):
         StartSampler(sim, [np.random.default_rng(1)])
+
+
+def test_env_reports_a_dynamics_blowup_in_info():
+    """Past the hard speed bound the trial ends as a failure flagged ``blowup``, without NaN."""
+    scene = make_scene(obstacles=[], sim={"max_speed": 1.0})
+    env = armrl.ArmEnv(scene, control="torque")
+    env.reset(options={"q": [0.0, 0.5]})
+    obs, r, terminated, truncated, info = env.step(scene.arm.effort)  # full torque
+    assert (info["event"], info["hit"], terminated, truncated) == ("blowup", None, True, False)
+    assert r == scene.config.reward.collision_floor
+    assert np.isfinite(obs).all() and env.observation_space.contains(obs)
+    assert (env.sim.dq == 0).all()

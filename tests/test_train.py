@@ -8,8 +8,12 @@
   configuration trained twice gives identical results.
 * ``armrl train`` writes ``config.toml``, ``metrics.csv``, ``summary.json`` and
   ``agents.npz`` (loadable without pickle), refuses to overwrite a run without
-  ``--force``, applies ``--set`` overrides and rejects unknown keys naming them;
+  ``--force``, applies ``--set`` overrides and rejects unknown keys naming them,
+  as well as values that contradict each other or the experiment (an empty Q action
+  set, a sigma floor above its cap, ``q_init`` low above high, another learner or
+  control mode than the experiment's) and a missing or invalid ``--config`` file;
   ``armrl evaluate`` runs a saved run.
+* Training through dynamics blow-ups (a low speed bound) keeps the weights finite.
 * A saved agent reloads with :func:`armrl.runs.load_run` and acts exactly as the
   one that was saved, greedy and exploring.
 * The presets are Table 1 of the paper.
@@ -26,6 +30,7 @@ import numpy as np
 import pytest
 
 from armrl.agents import Q_POS_ACTIONS, make_agent
+from armrl.checkpoint import check_finite
 from armrl.cli import main
 from armrl.experiment import EXPERIMENTS, METRIC_COLUMNS, Trainer, evaluate, preset
 from armrl.runs import load_run, read_metrics, write_agents, write_config, write_metrics
@@ -304,3 +309,51 @@ def test_saved_agent_reloads_and_acts_identically(tmp_path, free_scene_file, fre
         np.testing.assert_array_equal(agent.rng, trainer.agent.rng)
         explored += int((explore != greedy).sum())
     assert explored > 0  # the exploring draws were real draws
+
+
+@pytest.mark.parametrize("name", ["ahc-tor", "q-tor"])
+def test_training_through_blowups_keeps_the_weights_finite(tmp_path, name):
+    """A speed bound of 3 rad/s makes nearly every trial a blow-up; learning goes on."""
+    scene = tmp_path / "fast.toml"
+    urdf = data_path("urdf", "two_link.urdf")
+    scene.write_text(f'name = "fast"\nurdf = "{urdf}"\n[sim]\nmax_speed = 3.0\n')
+    trainer = Trainer(preset(name, trials=40, cycles=2, seeds=2, scene=str(scene)))
+    weights = trainer.agent.weights.copy()
+    for _ in range(2):
+        trainer.run_cycle()
+        check_finite(trainer, tmp_path)  # what armrl train checks after every cycle
+    assert all(row["blowups"] > 20 for row in trainer.rows), trainer.rows
+    assert np.isfinite(trainer.agent.weights).all()
+    assert not np.array_equal(trainer.agent.weights, weights)  # it did learn from them
+    assert all(np.isfinite(row["v_start"]) for row in trainer.rows)
+
+
+@pytest.mark.parametrize(
+    "experiment, assignment, message",
+    [
+        ("q-tor", "agent.actions=[]", "agent.actions: a Q agent"),
+        ("ahc-tor", "agent.sigma_min=5.0", "agent.sigma_min: the sigma floor 5 exceeds the cap 2"),
+        ("ahc-tor", "agent.sigma_max=0.001", "agent.sigma_max: the sigma floor 0.02 exceeds"),
+        ("q-pos", "agent.q_init=[0.5, 0.1]", "agent.q_init: low must not exceed high"),
+        ("q-tor", 'agent.kind="ahc"', "agent.kind: experiment q-tor uses 'q', got 'ahc'"),
+        ("ahc-pos", 'control="torque"', "control: experiment ahc-pos uses 'position'"),
+    ],
+)
+def test_cli_refuses_inconsistent_values_naming_the_key(
+    tmp_path, capsys, experiment, assignment, message
+):
+    out = tmp_path / "run"
+    assert main(["train", experiment, "--set", assignment, "--out", str(out)]) == 2
+    assert f"armrl train: error: {message}" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_config_file_errors_are_clear(tmp_path, capsys):
+    missing = tmp_path / "missing.toml"
+    assert main(["train", "q-tor", "--config", str(missing), "--out", str(tmp_path / "r")]) == 2
+    assert f"armrl train: error: {missing}: file not found" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("trials = [")
+    assert main(["train", "q-tor", "--config", str(bad), "--out", str(tmp_path / "r")]) == 2
+    assert f"{bad}: invalid TOML" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

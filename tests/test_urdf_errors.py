@@ -9,9 +9,13 @@ message must name the file and contain a word that tells the fault: missing file
 malformed XML, wrong root, non-planar axes (also a z axis turned away by the origin),
 unsupported joint types, missing or empty limits, massless moving links, negative
 mass, non-finite numbers anywhere, ``<capsule>``, branching trees, two roots,
-duplicate names, a link with two parents, XML entity bombs (which must fail within
-2 s), and visual meshes outside the URDF's folder or missing.  A random-mutation
-fuzz checks that damaged files never raise anything but ``URDFError``.
+duplicate names, a link with two parents, XML entity bombs (which must fail fast:
+within 10 s on a loaded machine, where unprotected parsing runs for minutes), and
+visual meshes outside the URDF's folder or missing.  Two hypothesis fuzzes check
+that damaged files load as a planar arm or raise ``URDFError``, never anything
+else: one edits characters, the other elements and attributes (drops, duplicates
+and renames elements; drops, duplicates and corrupts attributes; puts extreme and
+non-finite numbers into numeric ones).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from __future__ import annotations
 import os
 import re
 import time
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -549,6 +554,17 @@ def test_mesh_absolute_path_inside_folder_is_refused_too(arm_folder: Path) -> No
 
 
 # -- fuzz: damaged files raise URDFError and nothing else ----------------------------------------
+def _loads_or_refuses(path: Path) -> None:
+    """``path`` loads as a planar arm or raises ``URDFError`` naming it; nothing else."""
+    try:
+        arm = load_arm(path)
+    except URDFError as exc:
+        assert str(path) in str(exc)
+    else:  # a harmless edit: still a planar arm
+        assert arm.n_joints in (1, 2)
+        assert arm.end_effector(np.zeros(arm.n_joints)).shape == (2,)
+
+
 _EDIT = st.tuples(
     st.integers(0, len(VALID) - 1),
     st.sampled_from(["delete", "replace", "insert"]),
@@ -570,11 +586,58 @@ def test_damaged_file_raises_only_urdf_error(tmp_path: Path, edits) -> None:
             text[pos] = char
         else:
             text.insert(pos, char)
-    path = write(tmp_path, "".join(text))
-    try:
-        arm = load_arm(path)
-    except URDFError as exc:
-        assert str(path) in str(exc)
-    else:  # a harmless edit (a digit, whitespace, a name): still a planar arm
-        assert arm.n_joints in (1, 2)
-        assert arm.end_effector(np.zeros(arm.n_joints)).shape == (2,)
+    _loads_or_refuses(write(tmp_path, "".join(text)))
+
+
+# -- fuzz: damaged elements and attributes raise URDFError and nothing else --------------------
+_TAGS = sorted({e.tag for e in ET.fromstring(VALID).iter()} | {"capsule", "mesh", "box", "sphere"})
+_NUMBERS = ["nan", "-nan", "inf", "-inf", "1e308", "-1e308", "1e400", "1e-320", "-0", "0", "-1"]
+_TEXT = st.text(st.characters(blacklist_categories=("Cs",)), max_size=8)
+_TREE_EDIT = st.tuples(
+    st.sampled_from(
+        ["drop", "duplicate", "rename", "drop-attr", "duplicate-attr", "corrupt-attr", "number"]
+    ),
+    st.integers(0, 10**6),  # which element (modulo their number)
+    st.integers(0, 10**6),  # which attribute, and which number of a list (modulo)
+    st.one_of(st.sampled_from(_NUMBERS), st.sampled_from(_TAGS), _TEXT),  # new tag or value
+    st.sampled_from(_NUMBERS),
+)
+
+
+def _edit_tree(root: ET.Element, edits) -> str:
+    """Apply ``_TREE_EDIT`` edits to the tree of :data:`VALID`; return the damaged XML."""
+    for k, (op, which, attr, value, number) in enumerate(edits):
+        parents = {child: parent for parent in root.iter() for child in parent}
+        elements = list(root.iter())
+        element = elements[which % len(elements)]
+        names = sorted(element.attrib)
+        name = names[attr % len(names)] if names else None
+        if op in ("drop", "duplicate") and element in parents:
+            parent = parents[element]
+            if op == "drop":
+                parent.remove(element)
+            else:
+                parent.insert(list(parent).index(element), ET.fromstring(ET.tostring(element)))
+        elif op == "rename":
+            element.tag = value if re.fullmatch(r"[A-Za-z_][\w.-]*", value) else "x"
+        elif name is None:
+            continue
+        elif op == "drop-attr":
+            del element.attrib[name]
+        elif op == "duplicate-attr":  # XML forbids it; ElementTree cannot hold it: a marker
+            element.set(f"dup{k}-{name}", element.get(name))
+        elif op == "corrupt-attr":
+            element.set(name, value)
+        else:  # one number of a numeric attribute made extreme or non-finite
+            parts = element.get(name).split() or [""]
+            parts[attr % len(parts)] = number
+            element.set(name, " ".join(parts))
+    return re.sub(r" dup\d+-([\w.-]+)=", r" \1=", ET.tostring(root, encoding="unicode"))
+
+
+@settings(
+    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(edits=st.lists(_TREE_EDIT, min_size=1, max_size=4))
+def test_damaged_elements_and_attributes_raise_only_urdf_error(tmp_path: Path, edits) -> None:
+    _loads_or_refuses(write(tmp_path, _edit_tree(ET.fromstring(VALID), edits)))
