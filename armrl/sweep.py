@@ -18,6 +18,12 @@ samples over any configuration key, the seeds and the metric to rank by::
     [random]                        # ``samples`` draws per grid combination (Ray Tune style)
     "agent.gamma" = { low = 0.9, high = 0.99, log = false }
 
+Instead of a ``[config]`` table, ``config = "PATH"`` names a config TOML file relative
+to the sweep file: a run's ``config.toml`` as ``armrl train`` writes it, or a file of
+overrides for ``armrl train --config``.  The file's ``experiment`` is then the base
+experiment (the grid cannot sweep it) and its lanes ``seed``, ``seed + 1``, ... the
+default seeds, so that a sweep with no grid reproduces the run.
+
 Every grid point is one run directory, in the format of ``armrl train``, whose
 lanes are the seeds.  The ``local`` backend spreads points over processes; the
 ``ray`` backend runs each point as a chain of Ray tasks of one cycle each, every
@@ -207,10 +213,69 @@ def _resolve_path(value: Any, base: Path) -> Any:
     return value
 
 
+def _base_table(value: Any, base_dir: Path) -> tuple[dict, Path | None, str | None]:
+    """The sweep's ``config`` key: an inline table of overrides or a config file's path.
+
+    Parameters
+    ----------
+    value
+        The ``config`` key's value.
+    base_dir
+        The sweep file's directory, against which a relative path is resolved.
+
+    Returns
+    -------
+    tuple
+        The table (relative ``scene`` and ``urdf`` resolved against the directory of the
+        file they are written in), the config file (``None`` for an inline table) and the
+        file's ``experiment`` (``None`` for an inline table or a file without one).
+
+    Raises
+    ------
+    ConfigError
+        Naming the key: not a table or a path, a file that cannot be read, ``seed``,
+        ``seeds`` or ``experiment`` in an inline table, a file's unknown experiment.
+    """
+    if isinstance(value, dict):
+        base, file, file_experiment = copy.deepcopy(value), None, None
+        for key in ("seed", "seeds", "experiment"):
+            if key in base:
+                name = "the top-level `seeds` key" if key != "experiment" else "`experiment`"
+                raise ConfigError(f"config.{key}: set it with {name}, not in [config]")
+    elif isinstance(value, str) and value:
+        file = (base_dir / value).resolve()
+        try:
+            base = read_toml(file)
+        except ConfigError as exc:
+            raise ConfigError(f"config: {exc}") from None
+        base_dir = file.parent
+        file_experiment = base.pop("experiment", None)
+        if file_experiment is not None and file_experiment not in EXPERIMENTS:
+            raise ConfigError(
+                f"config: {file}: experiment: must be one of {list(EXPERIMENTS)}, "
+                f"got {file_experiment!r}"
+            )
+    else:
+        raise ConfigError(
+            "config: expected a table of overrides or the path of a config TOML file, "
+            f"got {value!r}"
+        )
+    for key in ("scene", "urdf"):
+        if key in base:
+            base[key] = _resolve_path(base[key], base_dir)
+    return base, file, file_experiment
+
+
 def parse_sweep(table: dict, path: Path | str = "sweep.toml") -> Sweep:
     """Validate a sweep table and resolve its points.
 
-    Relative ``scene`` and ``urdf`` paths are taken relative to the sweep file.
+    ``config`` is an inline table of overrides of the experiment's preset or the path
+    of a config TOML file (a run's ``config.toml``, or a file for ``armrl train
+    --config``), relative to the sweep file.  A file's ``experiment`` is the base
+    experiment (``experiment`` may repeat it, and the grid cannot sweep it) and its
+    lanes are the default ``seeds``; a top-level ``seeds`` count starts at its ``seed``.
+    Relative ``scene`` and ``urdf`` paths are taken relative to the file they are
+    written in.
 
     Raises
     ------
@@ -226,30 +291,25 @@ def parse_sweep(table: dict, path: Path | str = "sweep.toml") -> Sweep:
     name = table.get("name", path.stem)
     if not isinstance(name, str):
         raise ConfigError(f"name: expected a string, got {name!r}")
-    experiment = table.get("experiment", "ahc-pos")
-    if experiment not in EXPERIMENTS:
-        raise ConfigError(f"experiment: must be one of {list(EXPERIMENTS)}, got {experiment!r}")
     table1 = table.get("table1", False)
     if not isinstance(table1, bool):
         raise ConfigError(f"table1: expected true or false, got {table1!r}")
     metric, mode = _metric_mode(table.get("metric", "final_successes"), table.get("mode"))
 
-    base = table.get("config", {})
-    if not isinstance(base, dict):
-        raise ConfigError(f"config: expected a table, got {base!r}")
-    base = copy.deepcopy(base)
-    for key in ("seed", "seeds", "experiment"):
-        if key in base:
-            where = "the top-level `seeds` key" if key != "experiment" else "`experiment`"
-            raise ConfigError(f"config.{key}: set it with {where}, not in [config]")
-    for key in ("scene", "urdf"):
-        if key in base:
-            base[key] = _resolve_path(base[key], base_dir)
+    base, file, file_experiment = _base_table(table.get("config", {}), base_dir)
+    experiment = table.get("experiment", file_experiment or "ahc-pos")
+    if experiment not in EXPERIMENTS:
+        raise ConfigError(f"experiment: must be one of {list(EXPERIMENTS)}, got {experiment!r}")
+    if file_experiment and experiment != file_experiment:
+        raise ConfigError(
+            f"experiment: {experiment!r} differs from the experiment {file_experiment!r} of "
+            f"the config file {file}; name it in one of them"
+        )
     try:
-        start = config_from_table(base, experiment, table1=table1).seed
+        base_config = config_from_table(base, experiment, table1=table1)
     except ConfigError as exc:
-        raise ConfigError(f"config.{exc}") from None
-    seeds = _seeds(table.get("seeds", 1), start)
+        raise ConfigError(f"config: {file}: {exc}" if file else f"config.{exc}") from None
+    seeds = _seeds(table.get("seeds", base_config.seeds), base_config.seed)
 
     grid = table.get("grid", {})
     if not isinstance(grid, dict):
@@ -260,6 +320,12 @@ def parse_sweep(table: dict, path: Path | str = "sweep.toml") -> Sweep:
             raise ConfigError(f"grid.{key}: expected a non-empty list of values, got {values!r}")
         if key in ("seed", "seeds"):
             raise ConfigError(f"grid.{key}: set the seeds with the top-level `seeds` key")
+    if file_experiment and "experiment" in grid:
+        raise ConfigError(
+            f"grid.experiment: the config file {file} sets experiment = {file_experiment!r} "
+            "(a run's config.toml holds that experiment's control and agent keys); sweep "
+            "experiments with an inline [config] or a config file without `experiment`"
+        )
     random_specs = _random_specs(table.get("random", {}))
     for key in random_specs:
         if key in grid:
@@ -400,6 +466,28 @@ def _local_point(run: str, table: dict, pid: str) -> float:
     started = time.perf_counter()
     train_run(Path(run), config, lambda tr, rows: _say(_cycle_line(pid, tr, config.cycles)))
     return time.perf_counter() - started
+
+
+def _die_with_driver(driver: int) -> None:
+    """Initializer of the local backend's workers: end each with the driver process.
+
+    A worker that outlived a killed driver (``kill -9``) would go on training its point
+    and writing its files while a resumed sweep trains the same point.  On Linux the
+    kernel kills the worker when the driver dies (``prctl(PR_SET_PDEATHSIG)``); elsewhere
+    a worker ends when its current point is done.
+
+    Parameters
+    ----------
+    driver
+        The driver's process id; a worker whose parent is already another process exits.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    if os.getppid() != driver:
+        os._exit(1)
 
 
 def _ray_cycle(table: dict, checkpoint: bytes | None, upto: int, pid: str = "") -> dict:
@@ -739,7 +827,12 @@ def _run_local(driver: _Driver, todo: list[Point], workers: int | None) -> None:
         return
     import multiprocessing
 
-    pool = ProcessPoolExecutor(max_workers=slots, mp_context=multiprocessing.get_context("spawn"))
+    pool = ProcessPoolExecutor(
+        max_workers=slots,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_die_with_driver,
+        initargs=(os.getpid(),),
+    )
     try:
         futures = {
             pool.submit(_local_point, str(driver.run_dir(p)), to_table(p.config), p.id): p
@@ -857,8 +950,9 @@ def run_sweep(
     backend
         ``local`` (processes on this machine) or ``ray``.
     address
-        Ray's ``address`` (``auto``, ``HOST:6379``, ``ray://...``); ``None`` starts a local
-        Ray instance (with ``workers`` CPUs, default all) unless Ray is already initialized.
+        Ray's ``address`` (``auto``, ``HOST:6379``, ``ray://...``), with ``backend="ray"``
+        only; ``None`` starts a local Ray instance (with ``workers`` CPUs, default all)
+        unless Ray is already initialized.
     resume
         Continue the sweep already in ``out``: finished points are not rerun, unfinished
         ones resume from their checkpoints.
@@ -870,12 +964,18 @@ def run_sweep(
     Raises
     ------
     ConfigError
-        ``out`` holds another sweep, or holds one and ``resume`` is not set.
+        An unknown ``backend``, an ``address`` without ``backend="ray"``, ``out`` holds
+        another sweep, or holds one and ``resume`` is not set.
     ImportError
         ``backend="ray"`` without Ray installed.
     """
     if backend not in ("local", "ray"):
         raise ConfigError(f"--backend: must be 'local' or 'ray', got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ConfigError(
+            f"--address {address}: a Ray address needs --backend ray (the {backend} backend "
+            "runs on this machine)"
+        )
     if backend == "ray":
         import ray  # noqa: F401 - fail before touching ``out``
     out = Path(out)

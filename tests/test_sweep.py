@@ -1,17 +1,26 @@
 """Tests of ``armrl sweep`` (:mod:`armrl.sweep`).
 
 * A real local Ray instance (2 CPUs) runs a tiny sweep; its ``sweep.csv`` and every
-  point's ``metrics.csv`` are byte for byte those of the ``local`` backend (process
-  pool), and a point cut back to an unfinished checkpoint resumes on Ray to the same
-  numbers.
+  point's ``metrics.csv`` and ``agents.npz`` are byte for byte those of the ``local``
+  backend (process pool), and its checkpoints hold the same arrays (but the wall time);
+  a point cut back to an unfinished checkpoint resumes on Ray to the same numbers.
 * Resume after an interrupted sweep reruns nothing that had finished (files untouched,
   by their modification times), resumes an unfinished point from its checkpoint and
   reruns a deleted one, to exactly the numbers of the uninterrupted sweep.
+* A real ``armrl sweep`` subprocess killed with SIGKILL while points run (some
+  finished, some between checkpoints) takes its worker processes with it, and
+  ``--resume`` reruns none of the finished points, resumes the others from their
+  checkpoints and ends with the ``sweep.csv``, ``metrics.csv`` and ``agents.npz`` of an
+  uninterrupted sweep.
+* ``config`` may name a config file (a run's ``config.toml`` or a hand-written file of
+  overrides) relative to the sweep file; a sweep of a run's file with no grid
+  reproduces the run.
 * A point that fails at run time (a scene file that does not exist) is recorded in
   ``sweep.csv``, ``summary.md`` and its ``error.txt``; the other points finish and the
   command exits 1.
-* Bad sweep files get errors naming the key; ``--backend ray`` without Ray says how to
-  install it and exits 2.
+* Bad sweep files and config files get errors naming the key; ``--backend ray``
+  without Ray says how to install it and ``--address`` without ``--backend ray`` is an
+  error, both exiting 2 before anything is written.
 """
 
 from __future__ import annotations
@@ -19,16 +28,22 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import os
 import shutil
+import signal
+import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from armrl.cli import main
 from armrl.errors import ConfigError
-from armrl.runs import train_run
+from armrl.experiment import config_from_table
+from armrl.runs import train_run, write_config
 from armrl.sweep import load_sweep, parse_sweep, run_sweep, seed_results
 
 TINY = """
@@ -54,6 +69,18 @@ def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
 
 def _files(run: Path) -> dict[str, int]:
     return {p.name: p.stat().st_mtime_ns for p in sorted(run.iterdir())}
+
+
+def _same_point(a: Path, b: Path) -> None:
+    """Run directories ``a`` and ``b`` hold the same numbers: ``metrics.csv`` and
+    ``agents.npz`` byte for byte, and every array of the checkpoint but its wall time."""
+    for name in ("metrics.csv", "agents.npz"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), (a, name)
+    with np.load(a / "checkpoint.npz") as x, np.load(b / "checkpoint.npz") as y:
+        keys = sorted(set(x.files) - {"wall_seconds"})
+        assert keys == sorted(set(y.files) - {"wall_seconds"})
+        for key in keys:
+            np.testing.assert_array_equal(x[key], y[key], err_msg=f"{a} {key}")
 
 
 @pytest.fixture(scope="module")
@@ -118,17 +145,12 @@ def test_ray_matches_local_and_resumes(tiny, tmp_path):
         assert all(s.status == "done" for s in states.values())
         assert (out / "sweep.csv").read_text() == (local / "sweep.csv").read_text()
         for point in sweep.points:
-            for name in ("metrics.csv", "checkpoint.npz", "agents.npz"):
-                assert (out / point.id / name).read_bytes() == (
-                    local / point.id / name
-                ).read_bytes(), (point.id, name)
+            _same_point(out / point.id, local / point.id)
         _cut_back(sweep, out, "p002", tmp_path)
         lines = []
         run_sweep(sweep, out, backend="ray", resume=True, log=lines.append)
         assert any("p002" in line and "resuming after cycle 1" in line for line in lines)
-        assert (out / "p002" / "metrics.csv").read_bytes() == (
-            local / "p002" / "metrics.csv"
-        ).read_bytes()
+        _same_point(out / "p002", local / "p002")
     finally:
         ray.shutdown()
 
@@ -151,14 +173,202 @@ def test_resume_reruns_nothing_finished(tiny, tmp_path):
     for pid, mtimes in before.items():
         assert _files(out / pid) == mtimes, pid
     for pid in ("p001", "p003"):
-        for name in ("metrics.csv", "checkpoint.npz", "agents.npz"):
-            assert (out / pid / name).read_bytes() == (local / pid / name).read_bytes()
+        _same_point(out / pid, local / pid)
         assert (out / pid / "summary.json").is_file()
     assert (out / "sweep.csv").read_text() == (local / "sweep.csv").read_text()
 
     other = load_sweep(_write(tmp_path, TINY.replace("trials = 20", "trials = 21"), "b.toml"))
     with pytest.raises(ConfigError, match="points differ"):
         run_sweep(other, out, resume=True, log=lambda line: None)
+
+
+KILLED = """
+seeds = 2
+
+[config]
+trials = 2000
+
+[grid]
+cycles = [1, 4]
+"agent.alpha" = [0.05, 0.1]
+"""
+
+
+def _children(pid: int) -> set[int]:
+    """The live (not zombie) child processes of ``pid``, from ``/proc``."""
+    out = set()
+    for entry in Path("/proc").iterdir():
+        try:
+            state, ppid = (entry / "stat").read_text().rpartition(")")[2].split()[:2]
+        except (OSError, ValueError):  # not a process, or one that just ended
+            continue
+        if int(ppid) == pid and state != "Z":
+            out.add(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _sweep_cli(path: Path, out: Path, *extra: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "armrl.cli", "sweep", str(path), "--out", str(out)]
+    return subprocess.Popen(
+        [*cmd, "--workers", "2", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_killed_sweep_resumes_to_the_uninterrupted_numbers(tmp_path):
+    path = _write(tmp_path, KILLED)
+    out = tmp_path / "killed"
+    points = ("p000", "p001", "p002", "p003")  # 1, 1, 4 and 4 cycles
+
+    def finished() -> set[str]:
+        return {pid for pid in points if (out / pid / "summary.json").exists()}
+
+    proc = _sweep_cli(path, out)
+    deadline = time.monotonic() + 120
+    while True:  # until a point has finished and a 4-cycle one has a checkpoint
+        done = finished()
+        if done and any((out / p / "checkpoint.npz").exists() for p in {"p002", "p003"} - done):
+            break
+        assert proc.poll() is None, (
+            "the sweep ended before it could be killed:\n" + (proc.communicate()[0])
+        )
+        if time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail("no point finished, or none checkpointed, in 120 s")
+        time.sleep(0.005)
+    workers = _children(proc.pid)
+    os.kill(proc.pid, signal.SIGKILL)  # the driver only, as kill -9 PID
+    proc.wait()  # not communicate(): a surviving worker would hold stdout open
+    written = {pid: _files(out / pid) for pid in points if (out / pid).is_dir()}
+    deadline = time.monotonic() + 10
+    try:
+        while any(_alive(w) for w in workers):
+            assert time.monotonic() < deadline, "the workers outlived the killed driver"
+            time.sleep(0.01)
+    finally:  # a failure leaves no orphans behind
+        for worker in filter(_alive, workers):
+            os.kill(worker, signal.SIGKILL)
+    proc.communicate()
+    assert {pid: _files(out / pid) for pid in written} == written  # nothing written since
+    done = finished()
+    running = {pid for pid in written if "checkpoint.npz" in written[pid]} - done
+    assert done and running
+
+    resumed = _sweep_cli(path, out, "--resume")
+    log = resumed.communicate(timeout=120)[0].splitlines()
+    assert resumed.returncode == 0, log
+    for pid in done:
+        assert _files(out / pid) == written[pid], pid
+        assert any(pid in line and "already finished" in line for line in log), pid
+    for pid in running:
+        assert any(pid in line and "resuming after cycle" in line for line in log), pid
+
+    ref = tmp_path / "uninterrupted"
+    states = run_sweep(load_sweep(path), ref, workers=1, log=lambda line: None)
+    assert all(s.status == "done" for s in states.values())
+    assert (out / "sweep.csv").read_text() == (ref / "sweep.csv").read_text()
+    for pid in points:
+        _same_point(out / pid, ref / pid)
+
+
+def test_config_file_of_a_run(tmp_path):
+    """A sweep of a run's ``config.toml`` (relative path) with no grid reproduces the run."""
+    config = config_from_table(
+        {"trials": 20, "cycles": 2, "seeds": 2, "seed": 3, "agent": {"beta": 0.001}}, "q-pos"
+    )
+    run = tmp_path / "runs" / "base"
+    run.mkdir(parents=True)
+    write_config(run, config)  # as armrl train writes it
+    train_run(run, config)
+    path = _write(tmp_path / "runs", 'config = "base/config.toml"\n', "again.toml")
+    sweep = load_sweep(path)
+    assert sweep.seeds == (3, 4)  # the run's lanes
+    assert [(p.params, p.config) for p in sweep.points] == [({}, config)]
+    run_sweep(sweep, tmp_path / "out", workers=1, log=lambda line: None)
+    assert (tmp_path / "out" / "p000" / "config.toml").read_text() == (
+        run / "config.toml"
+    ).read_text()
+    _same_point(tmp_path / "out" / "p000", run)
+
+    text = 'config = "base/config.toml"\nseeds = 3\n[grid]\n"agent.beta" = [0.002, 0.004]\n'
+    sweep = load_sweep(_write(tmp_path / "runs", text, "around.toml"))
+    assert sweep.seeds == (3, 4, 5)
+    for point, beta in zip(sweep.points, (0.002, 0.004), strict=True):
+        agent = dataclasses.replace(config.agent, beta=beta)
+        assert point.config == dataclasses.replace(config, seeds=3, agent=agent)
+
+
+def test_config_file_of_overrides(tmp_path):
+    """A hand-written file for ``armrl train --config``: its paths are its own."""
+    (tmp_path / "base").mkdir()
+    _write(tmp_path / "base", 'trials = 30\nscene = "scene.toml"\n[agent]\ngamma = 0.9\n', "c.toml")
+    (tmp_path / "sweeps").mkdir()
+    text = 'config = "../base/c.toml"\n[grid]\nexperiment = ["ahc-pos", "q-tor"]\n'
+    sweep = load_sweep(_write(tmp_path / "sweeps", text))
+    assert sweep.seeds == (0,)
+    for point, experiment in zip(sweep.points, ("ahc-pos", "q-tor"), strict=True):
+        assert point.config.experiment == experiment
+        assert point.config.control == ("position" if experiment == "ahc-pos" else "torque")
+        assert point.config.trials == 30 and point.config.agent.gamma == 0.9
+        assert point.config.scene == str(tmp_path / "base" / "scene.toml")
+
+
+@pytest.mark.parametrize(
+    ("text", "base", "message"),
+    [
+        ('config = "nowhere.toml"', None, "config: {dir}/nowhere.toml: file not found"),
+        ('config = ""', None, "config: expected a table of overrides or the path"),
+        ("config = 3", None, "config: expected a table of overrides or the path"),
+        ('config = "b.toml"', "trials = [", "config: {dir}/b.toml: invalid TOML"),
+        ('config = "b.toml"', "agent.betta = 1.0", "config: {dir}/b.toml: agent.betta: unknown"),
+        ('config = "b.toml"', "trials = 0", "config: {dir}/b.toml: trials: must be >= 1"),
+        ('config = "b.toml"', "[grid]", "config: {dir}/b.toml: grid: unknown key"),
+        (
+            'config = "b.toml"',
+            'experiment = "sarsa"',
+            "config: {dir}/b.toml: experiment: must be one of",
+        ),
+        (
+            'config = "b.toml"\nexperiment = "q-pos"',
+            'experiment = "ahc-pos"',
+            "experiment: 'q-pos' differs from the experiment 'ahc-pos' of the config file",
+        ),
+        (
+            'config = "b.toml"\n[grid]\nexperiment = ["ahc-pos", "q-pos"]',
+            'experiment = "ahc-pos"',
+            "grid.experiment: the config file {dir}/b.toml sets experiment = 'ahc-pos'",
+        ),
+    ],
+)
+def test_bad_config_files(tmp_path, text, base, message):
+    if base is not None:
+        _write(tmp_path, base, "b.toml")
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_sweep(path)
+    assert str(info.value).startswith(f"{path}: ")
+    assert message.format(dir=tmp_path.resolve()) in str(info.value)
+
+
+def test_address_needs_the_ray_backend(tmp_path, capsys):
+    path = _write(tmp_path, TINY)
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--address", "auto", "--out", str(out)]) == 2
+    assert "--address auto: a Ray address needs --backend ray" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(ConfigError, match="--address"):
+        run_sweep(load_sweep(path), out, address="auto", log=lambda line: None)
 
 
 def test_failing_point_is_recorded(tmp_path, capsys):
