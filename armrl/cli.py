@@ -485,7 +485,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("urdf", help="write planar-arm URDFs")
     urdf_sub = p.add_subparsers(dest="urdf_command", required=True, metavar="SUBCOMMAND")
-    m = urdf_sub.add_parser("make", help="write an n-link planar arm (slender-rod inertias)")
+    m = urdf_sub.add_parser(
+        "make",
+        help="write an n-link planar arm (solid-cylinder link inertias)",
+    )
     m.add_argument("--links", type=int, required=True)
     m.add_argument("--lengths", type=float, nargs="+", help="metres per link (default 1/n)")
     m.add_argument("--masses", type=float, nargs="+", help="kg per link (default 0.5)")
@@ -521,7 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--table1",
         action="store_true",
-        help="Table 1's parameters exactly, without armrl's measured deviations",
+        help="Table 1's alpha, beta, sigma_start and actions, without armrl's deviations",
     )
     p.add_argument(
         "--set",
@@ -550,7 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--table1",
         action="store_true",
-        help="Table 1's parameters exactly (the ablation of armrl's deviations)",
+        help="Table 1's alpha, beta, sigma_start and actions (ablates armrl's deviations)",
     )
     p.set_defaults(func=cmd_reproduce)
 
