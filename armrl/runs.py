@@ -156,10 +156,29 @@ def write_summary(out: Path, trainer: Trainer, wall: float) -> dict:
         "steps_per_second": round(trainer.total_steps / wall, 1) if wall > 0 else None,
         "total_steps": trainer.total_steps,
         "config": dataclasses.asdict(cfg),
+        "resolved": _resolved(trainer),
     }
     with atomic_open(out / "summary.json", "w") as fh:
         fh.write(json.dumps(summary, indent=2))
     return summary
+
+
+def _resolved(trainer: Trainer) -> dict:
+    """What the configuration leaves to defaults, as the learners use it: the step sizes
+    per CMAC weight (Table 1's divided by the tilings), the bounds on sigma (AHC), the
+    CMAC's layout and whether it is hashed."""
+    agent, cfg = trainer.agent, trainer.config.agent
+    alpha, beta = agent.step_sizes
+    out = {
+        "beta_per_weight": beta,
+        "tilings": agent.coder.tilings,
+        "hashed": bool(agent.coder.hashed),
+        "weights_per_tiling": int(agent.coder.per_tiling),
+    }
+    if cfg.kind == "ahc":
+        out["alpha_per_weight"] = alpha
+        out["sigma_bounds"] = list(cfg.sigma_bounds)
+    return out
 
 
 def load_run(run: Path) -> tuple[TrainConfig, Scene, object]:

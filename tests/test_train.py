@@ -255,6 +255,11 @@ def test_cli_train_and_evaluate(tmp_path, free_scene_file, capsys):
     assert summary["wall_seconds"] > 0 and summary["steps_per_second"] > 0
     assert summary["total_steps"] == sum(r["steps"] for r in rows)
     assert summary["config"]["agent"]["beta"] == 0.001
+    # what the config leaves to defaults, as the learners use it (AHC-POS: sigma_start 0.1)
+    resolved = summary["resolved"]
+    assert resolved["alpha_per_weight"] == 0.1 / 8 and resolved["beta_per_weight"] == 0.001 / 8
+    assert resolved["sigma_bounds"] == [0.1 / 100, 0.1]
+    assert (resolved["tilings"], resolved["hashed"]) == (8, False)
 
     with np.load(out / "agents.npz", allow_pickle=False) as data:
         assert data["weights"].shape[:2] == (2, 5)
