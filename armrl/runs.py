@@ -42,7 +42,7 @@ from armrl.checkpoint import (
     write_checkpoint,
 )
 from armrl.config import to_table
-from armrl.errors import ConfigError, SceneError
+from armrl.errors import ConfigError
 from armrl.experiment import METRIC_COLUMNS, TrainConfig, Trainer, config_from_table
 from armrl.scene import Scene, load_scene
 from armrl.sim import sample_starts
@@ -200,10 +200,7 @@ def make_trainer(config: TrainConfig) -> Trainer:
         random streams are untouched.
     """
     trainer = Trainer(config)
-    try:
-        sample_starts(trainer.sim, np.random.default_rng(0), 1)
-    except RuntimeError as exc:
-        raise SceneError(f"{trainer.scene.path or 'scene'}: {exc}") from None
+    sample_starts(trainer.sim, np.random.default_rng(0), 1)
     return trainer
 
 

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from armrl.errors import PlanarModelError
+from armrl.errors import PlanarModelError, SceneError
 from armrl.scene import Scene
 
 NONE, GOAL, COLLISION, JOINT_LIMIT, TIMEOUT, BLOWUP = range(6)
@@ -337,6 +337,11 @@ def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.nda
     Angles are uniform within the joint limits less ``sim.start_margin``; a draw is
     rejected if the arm touches an obstacle or its end effector already lies within
     twice the goal tolerance of the destination.
+
+    Raises
+    ------
+    armrl.SceneError
+        If 1000 rounds of draws find too few such configurations.
     """
     arm, cfg = sim.arm, sim.scene.config
     lo, hi = arm.lower + cfg.sim.start_margin, arm.upper - cfg.sim.start_margin
@@ -347,8 +352,9 @@ def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.nda
         out = np.concatenate([out, q[ok]])
         if len(out) >= count:
             return out[:count]
-    raise RuntimeError(
-        "could not find collision-free start configurations: do the obstacles fill the workspace?"
+    raise SceneError(
+        f"{sim.scene.path or 'scene'}: could not find collision-free start configurations "
+        "away from the destination: do the obstacles fill the workspace?"
     )
 
 

@@ -28,7 +28,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from armrl import SceneError, URDFError
+from armrl import ArmEnv, SceneError, URDFError
 from armrl.checkpoint import (
     FORMAT_VERSION,
     NAME,
@@ -448,6 +448,9 @@ def test_a_scene_without_valid_starts_is_a_clear_error(tmp_path, capsys):
     assert f"armrl train: error: {scene.resolve()}: " in err
     assert "obstacles fill the workspace" in err
     assert not out.exists()
+    env = ArmEnv(scene=scene)  # the environment says the same, not a RuntimeError
+    with pytest.raises(SceneError, match="obstacles fill the workspace"):
+        env.reset(seed=0)
 
 
 # -- bad scene files: structured mutations get SceneError/URDFError or load ---------------------
