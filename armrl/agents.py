@@ -50,7 +50,7 @@ class AgentConfig:
     sigma_min: float | None = field(None, gt=0.0, doc="sigma floor (default sigma_start/100)")
     sigma_max: float | None = field(None, gt=0.0, doc="sigma cap (default sigma_start)")
     actions: tuple[float, ...] = field((), doc="discrete actions per joint (Q)")
-    temperature: float = field(0.02, gt=0.0, doc="Boltzmann temperature, Eq. 6 (Q)")
+    temperature: float = field(0.01, gt=0.0, doc="Boltzmann temperature, Eq. 6 (Q)")
     q_init: tuple[float, float] = field((0.0, 0.1), doc="range of random initial Q values")
     cmac: CMACConfig = field(CMACConfig())
 
