@@ -3,16 +3,21 @@
 What is measured (all in this process, on this machine)
 -------------------------------------------------------
 1. **The simulator alone**: :meth:`armrl.sim.BatchSim.step` of ``B = 1, 32, 256``
-   arms of the scene, both backends (``numba``, ``pinocchio``), torque control with
-   pre-sampled random torques (uniform in +-5 Nm), lanes whose trial ended put at new
-   random starts by a :class:`~armrl.sim.StartSampler` as in training.  Unit: *arm
-   control-steps per second*, summed over the batch; one control step is
+   arms of the scene, both backends (``numba``, ``pinocchio``), in both control modes:
+   torque control with pre-sampled random torques (uniform in +-5 Nm), and position
+   control (the PD law of Eq. 7 at every substep) with pre-sampled random position
+   changes (uniform in +-``sim.max_position_change``); lanes whose trial ended are put
+   at new random starts by a :class:`~armrl.sim.StartSampler` as in training.  Unit:
+   *arm control-steps per second*, summed over the batch; one control step is
    ``sim.substeps`` integration steps of ``sim.dt`` with the joint-limit, collision and
    blow-up checks after each, and the goal, time-out and reward at the end.
 2. **Training**: :meth:`armrl.experiment.Trainer.run_cycle` (everything the ``train``
    loop does per step: observe, tile-code, act, step, learn, tally, restart) for each
    of the four experiments with 1 and 32 lanes, from fresh learners, in cycles of a
-   few trials.  Unit: *agent control-steps per second*, summed over lanes.
+   few trials, called as ``armrl train`` calls it: with a progress callback every
+   :data:`armrl.cli.PROGRESS_STEPS` control steps (here one that does nothing; the
+   command line's draws a line at most five times a second).  Unit: *agent
+   control-steps per second*, summed over lanes.
 3. **Peers.**  Gymnasium's ``Reacher-v5`` (MuJoCo), stepped alone (``gymnasium.make``,
    so with its standard wrappers) with pre-sampled random actions and a reset at each
    episode's end; unit: env steps per second (one env step is ``frame_skip = 2``
@@ -59,12 +64,13 @@ SIM_BATCHES = (1, 32, 256)
 TRAIN_LANES = (1, 32)
 TABLE1_MEMORY_K = {"ahc": 672, "q": 2048}  # Table 1: memory per agent, K = 1024 bytes
 TORQUE_RANGE = 5.0  # Nm: the random torques of the simulator and PyBullet measurements
+SIM_CONTROLS = ("torque", "position")
 TRAIN_TRIALS = {1: 40, 32: 8}  # trials per lane and cycle of the training measurements
 TARGETS = (
     # (name, numerator key, denominator key, minimum ratio)
     ("training, 32 lanes / Reacher-v5", "training_32", "reacher", 10.0),
     ("training, 1 lane / Reacher-v5", "training_1", "reacher", 1.0),
-    ("simulator, 256 arms / PyBullet", "simulator_numba_256", "pybullet", 2.0),
+    ("simulator, 256 arms / PyBullet", "simulator_numba_torque_256", "pybullet", 2.0),
 )
 
 
@@ -81,17 +87,22 @@ def _rate(step: Callable[[], int], seconds: float) -> float:
 
 
 class _SimCase:
-    """``BatchSim.step`` of ``batch`` arms with restarts: arm control-steps per call."""
+    """``BatchSim.step`` of ``batch`` arms with restarts: arm control-steps per call.
 
-    def __init__(self, scene: Scene, backend: str, batch: int) -> None:
-        self.label = f"simulator_{backend}_{batch}"
-        self.sim = sim = BatchSim(scene, batch, "torque", backend=backend)
+    ``control`` ``"torque"``: random torques in +-:data:`TORQUE_RANGE`; ``"position"``:
+    random position changes in +-``sim.max_position_change`` (the PD law of Eq. 7).
+    """
+
+    def __init__(self, scene: Scene, backend: str, batch: int, control: str = "torque") -> None:
+        self.label = f"simulator_{backend}_{control}_{batch}"
+        self.sim = sim = BatchSim(scene, batch, control, backend=backend)
         self.sampler = StartSampler(sim, [np.random.default_rng([7, k]) for k in range(batch)])
         self.sampler.reset(np.arange(batch))
         rng = np.random.default_rng(1)
-        self.actions = rng.uniform(-TORQUE_RANGE, TORQUE_RANGE, (64, batch, sim.n))
+        bound = TORQUE_RANGE if control == "torque" else scene.config.sim.max_position_change
+        self.actions = rng.uniform(-bound, bound, (64, batch, sim.n))
         self.k = 0
-        self.info = {"backend": backend, "batch": batch}
+        self.info = {"backend": backend, "control": control, "batch": batch}
 
     def __call__(self) -> int:
         result = self.sim.step(self.actions[self.k % 64])
@@ -103,17 +114,30 @@ class _SimCase:
 
 
 class _TrainCase:
-    """``Trainer.run_cycle`` of one experiment: agent control-steps per cycle."""
+    """``Trainer.run_cycle`` of one experiment as ``armrl train`` calls it (a progress
+    callback every :data:`armrl.cli.PROGRESS_STEPS` steps): agent control-steps per cycle."""
 
     def __init__(self, scene: Scene, experiment: str, lanes: int) -> None:
+        from armrl.cli import PROGRESS_STEPS
+
         self.label = f"training_{experiment}_{lanes}"
         trials = TRAIN_TRIALS.get(lanes, 8)
         self.trainer = Trainer(preset(experiment, seeds=lanes, trials=trials), scene)
-        self.info = {"experiment": experiment, "lanes": lanes, "trials_per_cycle": trials}
+        self.every = PROGRESS_STEPS
+        self.info = {
+            "experiment": experiment,
+            "lanes": lanes,
+            "trials_per_cycle": trials,
+            "callback_every": PROGRESS_STEPS,
+        }
+
+    @staticmethod
+    def _progress(trials: int, successes: int) -> None:
+        """The progress callback, minus the line on the terminal."""
 
     def __call__(self) -> int:
         before = self.trainer.total_steps
-        self.trainer.run_cycle()
+        self.trainer.run_cycle(self._progress, self.every)
         return self.trainer.total_steps - before
 
 
@@ -257,7 +281,9 @@ def run_bench(
     log = log or (lambda line: None)
     scene = scene or load_scene()
     load_before = _loadavg()
-    cases: list = [_SimCase(scene, b, n) for b in BACKENDS for n in SIM_BATCHES]
+    cases: list = [
+        _SimCase(scene, b, n, c) for c in SIM_CONTROLS for b in BACKENDS for n in SIM_BATCHES
+    ]
     cases += [_TrainCase(scene, e, n) for e in EXPERIMENTS for n in TRAIN_LANES]
     peers: dict[str, dict] = {}
     for name, make in (("reacher", _ReacherCase), ("pybullet", lambda: _BulletCase(scene))):
@@ -316,14 +342,19 @@ def run_bench(
 
 
 def _rates(result: dict) -> dict[str, float]:
-    """Every armrl rate by key: ``simulator_<backend>_<B>``, ``training_<exp>_<lanes>``
-    and ``training_<lanes>`` (the slowest experiment)."""
-    out = {f"simulator_{s['backend']}_{s['batch']}": s["rate"] for s in result["simulator"]}
+    """Every armrl rate by key: ``simulator_<backend>_<control>_<B>``,
+    ``training_<exp>_<lanes>`` and ``training_<lanes>`` (the slowest experiment)."""
+    out = {_sim_key(s): s["rate"] for s in result["simulator"]}
     for t in result["training"]:
         out[f"training_{t['experiment']}_{t['lanes']}"] = t["rate"]
     for lanes in sorted({t["lanes"] for t in result["training"]}):
         out[f"training_{lanes}"] = min(t["rate"] for t in result["training"] if t["lanes"] == lanes)
     return out
+
+
+def _sim_key(row: dict) -> str:
+    """``simulator_<backend>_<control>_<B>`` of a simulator row."""
+    return f"simulator_{row['backend']}_{row['control']}_{row['batch']}"
 
 
 def ratios(result: dict) -> dict[str, dict[str, float | None]]:
@@ -390,9 +421,11 @@ def format_table(result: dict) -> str:
 
     lines += ["Simulator (arm control-steps/s, summed over the batch)", head]
     for s in result["simulator"]:
-        key = f"simulator_{s['backend']}_{s['batch']}"
-        lines.append(row(f"  {s['backend']:9s} B = {s['batch']}", key, s["rate"]))
-    lines += ["", "Training (agent control-steps/s, summed over lanes)", head]
+        label = f"  {s['backend']:9s} {s['control']:8s} B = {s['batch']}"
+        lines.append(row(label, _sim_key(s), s["rate"]))
+    every = {t.get("callback_every") for t in result["training"]}
+    call = f", progress callback every {every.pop()} steps" if len(every) == 1 else ""
+    lines += ["", f"Training (agent control-steps/s, summed over lanes{call})", head]
     for t in result["training"]:
         key = f"training_{t['experiment']}_{t['lanes']}"
         lanes = f"{t['lanes']} lane" + ("s" if t["lanes"] > 1 else "")
@@ -429,7 +462,8 @@ def format_table(result: dict) -> str:
 
 
 def main_bench(quick: bool, as_json: bool) -> int:
-    """``armrl bench``: run, print the table (or JSON); progress goes to standard error."""
+    """``armrl bench``: run, print the table, or with ``as_json`` only the JSON (no table);
+    progress goes to standard error."""
     import json
 
     def log(line: str) -> None:

@@ -23,15 +23,19 @@ are compiled without numba's reference counting (``_nrt=False``): with it, the
 atomic increments and decrements of array references passed between the inlined
 per-lane functions took a third of the time (``perf``; see ``docs/performance.md``).
 
-Lanes that have finished their trials are neither simulated nor acted for.
-Without a callback the kernel runs the lanes one after the other, each as far as
-it goes (lanes are independent, so the order changes nothing but the cache: one
-lane's weights stay in it); with an ``on_step`` callback it runs them in lockstep
-for ``every`` steps, so that the callback sees the batch as the Python loop would.
-A lane stops when it has done its trials, or when it needs a new start and has used
-up its block of starts: those are drawn by numpy generators, so
-:meth:`armrl.sim.StartSampler.reset` refills the block (once per 64 trials of a
-lane) and :func:`run_lanes` calls the kernel again.
+Lanes that have finished their trials are neither simulated nor acted for.  An
+``on_step`` callback is called every ``every`` control steps: each lane has a budget
+of steps until the next call (``left``), and the kernel runs the lanes one after the
+other, each until its budget is used up (lane-major order: lanes are independent, so
+the order changes nothing but the cache, where one lane's weights stay).  At each
+call every lane has taken exactly as many steps as in lockstep, so the callback sees
+the batch (totals, and any lane's angles, step and final state) as the Python loop
+shows it.  Calls fewer than :data:`LANE_MAJOR_STEPS` steps apart (a live view that
+records step by step) run the lanes in lockstep instead, which saves the per-lane
+set-up; without a callback the budget is unlimited.  A lane also stops when it has
+done its trials, or when it needs a new start and has used up its block of starts:
+those are drawn by numpy generators, so :meth:`armrl.sim.StartSampler.reset` refills
+the block (once per 64 trials of a lane) and :func:`run_lanes` calls the kernel again.
 """
 
 from __future__ import annotations
@@ -61,6 +65,9 @@ from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, S
 
 # counts[:, k] of a cycle, as armrl.experiment.tally keeps them
 STEPS, SUCCESSES, COLLISIONS, JOINT_LIMITS, TIMEOUTS, BLOWUPS, COLLISION_REWARD = range(7)
+# between on_step calls this many control steps apart or more, the lanes run one after
+# the other (lane-major); closer calls (a live view's, step by step) run them in lockstep
+LANE_MAJOR_STEPS = 2
 
 
 @nb.njit(cache=True, inline="always")
@@ -82,12 +89,34 @@ def tally_lane(b, event, reward, done, trials, counts):  # pragma: no cover
 
 
 @nb.njit(cache=True, inline="always")
-def _any(a):  # pragma: no cover
-    """``a.any()`` for a 1-D bool array, written out (the kernels below run without NRT)."""
-    for i in range(a.shape[0]):
-        if a[i]:
-            return True
-    return False
+def _start_group(running, active, pending, left, first, last):  # pragma: no cover
+    """Mark the lanes ``first..last - 1`` that step now (active, not waiting for starts,
+    steps left in this chunk) in ``running``; True if there is one."""
+    some = False
+    for b in range(first, last):
+        running[b] = active[b] and not pending[b] and left[b] > 0
+        some = some or running[b]
+    return some
+
+
+@nb.njit(cache=True, inline="always")
+def _group_views(q, dq, steps, action, running, out, first, last):  # pragma: no cover
+    """Views of lanes ``first..last - 1`` of the arrays :func:`armrl.fastsim.step_lanes`
+    loops over, so that it scans only those lanes."""
+    views = (q[first:last], dq[first:last], steps[first:last], action[first:last])
+    outs = (out[0][first:last], out[1][first:last], out[2][first:last],
+            out[3][first:last], out[4][first:last], out[5][first:last])  # fmt: skip
+    return views, running[first:last], outs
+
+
+@nb.njit(cache=True, inline="always")
+def _to_go(active, left):  # pragma: no cover
+    """The number of active lanes with steps left in this chunk."""
+    count = 0
+    for b in range(active.shape[0]):
+        if active[b] and left[b] > 0:
+            count += 1
+    return count
 
 
 @nb.njit(cache=True, inline="always")
@@ -127,11 +156,11 @@ def _end_step(b, done, out, loop, q, dq, steps):  # pragma: no cover
 
 @nb.njit(cache=True, _nrt=False)
 def ahc_steps(
-    sim, coder, agent, loop, scratch, learn, greedy, lane_major, max_steps
+    sim, coder, agent, loop, scratch, learn, greedy, lane_major, left
 ):  # pragma: no cover
-    """Up to ``max_steps`` control steps of every active lane with AHC learners: the
-    actor's Gaussian actions, the TD error (Eq. 1) and the critic's and actor's updates
-    with eligibilities (Eq. 2-4), by :func:`armrl.agents.ahc_act_lane` and
+    """Control steps of every active lane with AHC learners, each for at most ``left[b]``:
+    the actor's Gaussian actions, the TD error (Eq. 1) and the critic's and actor's
+    updates with eligibilities (Eq. 2-4), by :func:`armrl.agents.ahc_act_lane` and
     :func:`armrl.agents.ahc_learn_lane`; the simulator's step with Eq. 7 for position
     control (:func:`armrl.fastsim.step_lanes`).
 
@@ -139,10 +168,13 @@ def ahc_steps(
     :meth:`armrl.cmac.TileCoder.kernel_args`, ``agent`` :meth:`AHCAgent.kernel_args` and
     ``loop`` ``(active, pending, trials, counts, v_start, target, starts, pos, end_q)`` (see
     :func:`run_lanes`) and ``scratch`` :func:`_scratch`.  ``learn``: train (else only
-    act, with ``greedy`` actions if asked).  ``lane_major``: run each lane in turn as
-    far as it goes (until it has done its trials or needs new starts), which keeps its
-    weights in the cache; else all lanes in lockstep, returning after a step in which
-    a lane needs new starts.  Returns the number of steps taken (the most of any lane).
+    act, with ``greedy`` actions if asked).  ``left`` ``(B,)``: the steps each lane has
+    left in the current chunk, counted down.  A lane goes on until it has done its
+    trials, used up ``left[b]`` or needs new starts (``pending``).  ``lane_major``: run
+    each lane in turn as far as it goes, which keeps its weights in the cache; else all
+    lanes in lockstep.  Lanes are independent, so the order changes no result, and at
+    the end every lane stands where lockstep would have put it.  Returns the number of
+    active lanes with steps left (those waiting for new starts).
     """
     q, dq, steps, bound, par, body, limits, cyl, obs = sim
     w, idx, idx_next, v, a, mu, sigma, side, rng, q_idx, q_extra, q_len = agent[:12]
@@ -151,13 +183,11 @@ def ahc_steps(
     nb_lanes, n = q.shape
     x, action, ws, out, qrow, prob, delta, running = scratch
     terminated, truncated = out[2], out[3]
-    taken = 0
     for group in range(nb_lanes if lane_major else 1):
         first, last = (group, group + 1) if lane_major else (0, nb_lanes)
-        for b in range(nb_lanes):
-            running[b] = active[b] and first <= b < last
-        group_steps = 0
-        while group_steps < max_steps and _any(running):
+        (qv, dqv, sv, av), rv, outv = _group_views(q, dq, steps, action, running, out, first, last)
+        more = _start_group(running, active, pending, left, first, last)
+        while more:
             for b in range(first, last):
                 if running[b]:
                     _observe(q, dq, b, x)
@@ -165,8 +195,9 @@ def ahc_steps(
                     ahc_act_lane(w, idx, lo, hi, greedy, rng, v, a, mu, sigma, side, b)
                     for j in range(n):
                         action[b, j] = a[b, j]
-            check_actions(action, running)
-            step_lanes(q, dq, steps, action, running, bound, par, body, limits, cyl, obs, ws, out)
+            check_actions(av, rv)
+            step_lanes(qv, dqv, sv, av, rv, bound, par, body, limits, cyl, obs, ws, outv)
+            more = False
             for b in range(first, last):
                 if not running[b]:
                     continue
@@ -199,18 +230,14 @@ def ahc_steps(
                     _observe(q, dq, b, x)
                     tile_lane(x, b, coder, idx)
                     v_start[b] += ahc_value_lane(w, idx, b)
-                running[b] = active[b] and not pending[b]
-            group_steps += 1
-            if not lane_major and _any(pending):
-                break  # lockstep: the lanes wait for the refill together
-        taken = max(taken, group_steps)
-    return taken
+                left[b] -= 1
+                running[b] = active[b] and not pending[b] and left[b] > 0
+                more = more or running[b]
+    return _to_go(active, left)
 
 
 @nb.njit(cache=True, _nrt=False)
-def q_steps(
-    sim, coder, agent, loop, scratch, learn, greedy, lane_major, max_steps
-):  # pragma: no cover
+def q_steps(sim, coder, agent, loop, scratch, learn, greedy, lane_major, left):  # pragma: no cover
     """:func:`ahc_steps` for Q learners: Boltzmann actions (Eq. 6) and the Q-learning
     update (Eq. 5) with its queue of eligibilities, by :func:`armrl.agents.q_act_lane`
     and :func:`armrl.agents.q_learn_lane`; ``agent`` is :meth:`QAgent.kernel_args`."""
@@ -221,13 +248,11 @@ def q_steps(
     nb_lanes, n = q.shape
     x, action, ws, out, qrow, prob, delta, running = scratch
     terminated, truncated = out[2], out[3]
-    taken = 0
     for group in range(nb_lanes if lane_major else 1):
         first, last = (group, group + 1) if lane_major else (0, nb_lanes)
-        for b in range(nb_lanes):
-            running[b] = active[b] and first <= b < last
-        group_steps = 0
-        while group_steps < max_steps and _any(running):
+        (qv, dqv, sv, av), rv, outv = _group_views(q, dq, steps, action, running, out, first, last)
+        more = _start_group(running, active, pending, left, first, last)
+        while more:
             for b in range(first, last):
                 if running[b]:
                     _observe(q, dq, b, x)
@@ -235,8 +260,9 @@ def q_steps(
                     q_act_lane(w, idx, temperature, greedy, rng, choice, qsel, qrow, prob, b)
                     for j in range(n):
                         action[b, j] = actions[choice[b, j]]
-            check_actions(action, running)
-            step_lanes(q, dq, steps, action, running, bound, par, body, limits, cyl, obs, ws, out)
+            check_actions(av, rv)
+            step_lanes(qv, dqv, sv, av, rv, bound, par, body, limits, cyl, obs, ws, outv)
+            more = False
             for b in range(first, last):
                 if not running[b]:
                     continue
@@ -267,12 +293,10 @@ def q_steps(
                     _observe(q, dq, b, x)
                     tile_lane(x, b, coder, idx)
                     v_start[b] += q_value_lane(w, idx, nf, b)
-                running[b] = active[b] and not pending[b]
-            group_steps += 1
-            if not lane_major and _any(pending):
-                break  # lockstep: the lanes wait for the refill together
-        taken = max(taken, group_steps)
-    return taken
+                left[b] -= 1
+                running[b] = active[b] and not pending[b] and left[b] > 0
+                more = more or running[b]
+    return _to_go(active, left)
 
 
 def _scratch(sim: BatchSim, agent: AHCAgent | QAgent) -> tuple:
@@ -341,9 +365,9 @@ def run_lanes(
     """Run the active lanes until each has ended ``target`` trials, in place.
 
     The lanes must stand at their trials' starts.  Exactly what
-    :func:`armrl.experiment.step_loop` does with the same arguments (see the module
-    docstring), in one kernel call per block of starts or, with ``on_step``, per
-    ``every`` steps.
+    :func:`armrl.experiment.step_loop` does with the same arguments, and ``on_step``
+    sees what it sees (see the module docstring), in one kernel call per block of
+    starts or, with ``on_step``, per ``every`` steps.
 
     Parameters
     ----------
@@ -370,6 +394,8 @@ def run_lanes(
     learn = v_start is not None
     if v_start is None:
         v_start = np.zeros(sim.batch)
+    if not active.any():
+        return
     pending = np.zeros(sim.batch, dtype=bool)
     starts, pos = sampler.buffers()
     loop = (active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
@@ -377,18 +403,23 @@ def run_lanes(
     args = (sim.kernel_args(), agent.coder.kernel_args(), agent.kernel_args(), loop,
             _scratch(sim, agent))  # fmt: skip
     chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
-    since = 0  # steps since on_step was last called
-    while active.any():
-        since += kernel(*args, learn, greedy, on_step is None, chunk - since)
+    left = np.full(sim.batch, chunk, dtype=np.int64)  # steps to the chunk's end, per lane
+    while True:
+        to_go = kernel(*args, learn, greedy, chunk >= LANE_MAJOR_STEPS, left)
         if pending.any():
             lanes = np.flatnonzero(pending)
             pending[lanes] = False
             sampler.reset(lanes)
             if learn:
                 v_start[lanes] += agent.value(sim.observation())[lanes]
-        if on_step is not None and (since >= chunk or not active.any()):
+        if to_go:  # lanes that waited for new starts
+            continue
+        finished = not active.any()  # else the chunk is over
+        if on_step is not None:
             chunk = next_call(on_step(int(trials.sum()), int(counts[:, SUCCESSES].sum())), every)
-            since = 0
+            left[:] = chunk
+        if finished:
+            return
 
 
 def next_call(answer, every: int) -> int:

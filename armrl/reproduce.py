@@ -6,7 +6,8 @@ exploration) as the paper does; then the learned policies are evaluated
 greedily.  Budgets:
 
 ``quick``
-    4 cycles per experiment: a few minutes on a 2-core laptop.
+    4 cycles per experiment: about 15 s of wall time on a 2-core machine
+    (``docs/performance.md``).
 ``paper``
     Trains each experiment until it has reached its best level: at least 10
     cycles, then until 6 cycles have passed without a better cycle (seed-mean

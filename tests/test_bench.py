@@ -16,7 +16,7 @@ import math
 import pytest
 
 from armrl import bench
-from armrl.cli import main
+from armrl.cli import PROGRESS_STEPS, main
 from armrl.experiment import EXPERIMENTS
 from armrl.sim import BACKENDS
 
@@ -52,10 +52,14 @@ def test_keys_and_settings(result):
 
 
 def test_every_measurement_has_a_positive_rate(result):
-    sims = {(s["backend"], s["batch"]) for s in result["simulator"]}
-    assert sims == {(b, n) for b in BACKENDS for n in bench.SIM_BATCHES}
-    trains = {(t["experiment"], t["lanes"]) for t in result["training"]}
-    assert trains == {(e, n) for e in EXPERIMENTS for n in bench.TRAIN_LANES}
+    sims = [(s["backend"], s["control"], s["batch"]) for s in result["simulator"]]
+    assert sorted(sims) == sorted(
+        (b, c, n) for b in BACKENDS for c in ("torque", "position") for n in bench.SIM_BATCHES
+    )
+    trains = [(t["experiment"], t["lanes"]) for t in result["training"]]
+    assert sorted(trains) == sorted((e, n) for e in EXPERIMENTS for n in bench.TRAIN_LANES)
+    # training is measured as `armrl train` runs it: a progress callback every k steps
+    assert {t["callback_every"] for t in result["training"]} == {PROGRESS_STEPS}
     for row in result["simulator"] + result["training"]:
         assert math.isfinite(row["rate"]) and row["rate"] > 0, row
     assert set(result["peers"]) == {"reacher", "pybullet"}
@@ -71,7 +75,10 @@ def test_every_measurement_has_a_positive_rate(result):
 
 
 def test_ratios_are_the_quotients_of_the_rates(result):
-    rates = {f"simulator_{s['backend']}_{s['batch']}": s["rate"] for s in result["simulator"]}
+    rates = {
+        f"simulator_{s['backend']}_{s['control']}_{s['batch']}": s["rate"]
+        for s in result["simulator"]
+    }
     rates |= {f"training_{t['experiment']}_{t['lanes']}": t["rate"] for t in result["training"]}
     for lanes in bench.TRAIN_LANES:
         rates[f"training_{lanes}"] = min(
@@ -111,6 +118,8 @@ def test_the_table_names_every_measurement(result):
         assert line in text
     for experiment in EXPERIMENTS:
         assert experiment in text
+    for control in ("torque", "position"):
+        assert control in text
     for target in result["targets"]:
         assert target["name"] in text
 

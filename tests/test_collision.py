@@ -4,10 +4,10 @@ Every link collision cylinder of the planar arm lies in the arm's plane and ever
 obstacle is a prism extruded along z, so the exact signed distance of a
 (link, obstacle) pair is the planar signed distance between the link's
 rectangular footprint (its axis segment widened by the radius on both sides)
-and the obstacle's outline.  This module implements that planar distance
+and the obstacle's outline.  ``tests/chains.py`` implements that planar distance
 independently (circle: signed distance of the centre to the rectangle less the
 radius; box: vertex-to-edge distances when apart, the separating-axis
-overlap when they overlap) and holds the checker against it, against
+overlap when they overlap); this module holds the checker against it, against
 python-fcl as a second, independent FCL binding, and on hand-built
 boundary cases (just touching, box corners, an obstacle at the link tip).
 """
@@ -21,6 +21,8 @@ import pytest
 import armrl
 from armrl.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
 
+from chains import exact_distances, footprint, point_rect_signed, polygon_signed, rectangle
+
 # coal's GJK/EPA (default gjk_tolerance 1e-6) agrees with the exact planar distance to
 # 1.0e-6 within 1 cm of contact and to 1.9e-6 at a metre (measured over ~10^4 pairs); box
 # pairs are mostly exact to rounding, cylinder-cylinder (circle) pairs carry the error.
@@ -30,83 +32,6 @@ DIST_TOL = 2.5e-6  # any distance
 # boundary of ``any_collision``, configurations lie 0.999e-6 to 1.0000007e-6 m apart
 SIGN_BAND = 2e-6  # any_collision may go either way when |distance| is below this
 FCL_SKIP = 5e-3  # python-fcl is only accurate to ~2e-3: skip configurations this close
-
-
-# -- exact planar geometry ----------------------------------------------------------------------
-def rectangle(center, half, angle) -> np.ndarray:
-    """Corners ``(4, 2)`` (counter-clockwise) of a rectangle."""
-    c, s = np.cos(angle), np.sin(angle)
-    axes = np.array([[c, s], [-s, c]])
-    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float)
-    return np.asarray(center, float) + (signs * half) @ axes
-
-
-def footprint(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
-    """Corners of a planar cylinder's footprint: the segment ``a``-``b`` widened by ``radius``."""
-    d = b - a
-    length = np.linalg.norm(d)
-    return rectangle((a + b) / 2, np.array([length / 2, radius]), np.arctan2(d[1], d[0]))
-
-
-def point_rect_signed(p: np.ndarray, corners: np.ndarray) -> float:
-    """Signed distance of point ``p`` to a rectangle given by its corners (negative inside)."""
-    center = corners.mean(axis=0)
-    ex, ey = corners[1] - corners[0], corners[3] - corners[0]
-    half = np.array([np.linalg.norm(ex), np.linalg.norm(ey)]) / 2
-    ux, uy = ex / np.linalg.norm(ex), ey / np.linalg.norm(ey)
-    local = np.array([(p - center) @ ux, (p - center) @ uy])
-    d = np.abs(local) - half
-    return float(np.linalg.norm(np.maximum(d, 0.0)) + min(d.max(), 0.0))
-
-
-def point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Distance of point ``p`` to segment ``a``-``b``."""
-    d = b - a
-    t = np.clip((p - a) @ d / (d @ d), 0.0, 1.0)
-    return float(np.linalg.norm(p - a - t * d))
-
-
-def polygon_signed(pa: np.ndarray, pb: np.ndarray) -> float:
-    """Signed distance of two convex polygons ``(k, 2)``: the gap, or minus the penetration.
-
-    Apart, the closest points lie at a vertex of one and an edge of the other.  Overlapping,
-    the minimum translation that separates them is along one of the edge normals, where
-    it equals the overlap of the projections (separating-axis theorem).
-    """
-    overlap = np.inf
-    for poly in (pa, pb):
-        for k in range(len(poly)):
-            e = poly[(k + 1) % len(poly)] - poly[k]
-            n = np.array([-e[1], e[0]]) / np.linalg.norm(e)
-            a, b = pa @ n, pb @ n
-            overlap = min(overlap, min(a.max() - b.min(), b.max() - a.min()))
-    if overlap <= 0.0:
-        gaps = [
-            point_segment(v, q[k], q[(k + 1) % len(q)])
-            for p, q in ((pa, pb), (pb, pa))
-            for v in p
-            for k in range(len(q))
-        ]
-        return float(min(gaps))
-    return -float(overlap)
-
-
-def obstacle_outline_signed(foot: np.ndarray, o: Obstacle) -> float:
-    """Exact planar signed distance between a link footprint and an obstacle's outline."""
-    if o.kind == "circle":
-        return point_rect_signed(np.asarray(o.center), foot) - o.radius
-    box = rectangle(o.center, np.asarray(o.size) / 2, o.angle)
-    return polygon_signed(foot, box)
-
-
-def exact_distances(arm: armrl.Arm, obstacles, q: np.ndarray) -> np.ndarray:
-    """Exact signed distances of every (cylinder, obstacle) pair, cylinder-major."""
-    seg = arm.segments(q)
-    out = []
-    for k, cyl in enumerate(arm.cylinders):
-        foot = footprint(seg[k, 0], seg[k, 1], cyl.radius)
-        out.extend(obstacle_outline_signed(foot, o) for o in obstacles)
-    return np.array(out)
 
 
 def test_planar_geometry_helpers():

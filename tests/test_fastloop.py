@@ -6,7 +6,9 @@ control step) gives: the metric rows, the learners' weights, queues and random
 streams, and the start samplers' buffers, for all four experiments, several lanes,
 the two-link and the three-link (hashed CMAC) scenes, with and without an
 ``on_step`` callback (called every step, every ``k`` steps, or when it asks; it sees
-the lane's angles, step counter and last final state as the Python loop shows them),
+the lane's angles, step counter and last final state as the Python loop shows them,
+and every lane's state is the same at each call whether the lanes ran one after the
+other between calls or in lockstep),
 and in the greedy and exploring evaluations.  The Q agent's state value kernel is numpy's
 formula bit for bit, and the planar screening of start states gives the answers of
 coal and Pinocchio.
@@ -123,25 +125,60 @@ def test_on_step_answers_set_the_next_call(paper_scene, monkeypatch):
     assert fused_calls == calls and len(calls) > 10
 
 
+@pytest.mark.parametrize("every", [1, 7])
 @pytest.mark.parametrize("name", ["ahc-tor", "q-pos"])
-def test_on_step_sees_the_state_the_python_loop_shows(paper_scene, monkeypatch, name):
+def test_on_step_sees_the_state_the_python_loop_shows(paper_scene, monkeypatch, name, every):
     """What a live view reads at each call: the angles, the trial's step and the state
-    the last trial ended in (one lane: the Python loop keeps stepping finished lanes)."""
+    the last trial ended in (one lane: the Python loop keeps stepping finished lanes),
+    with calls every step (lockstep) and every 7 (lane-major between calls)."""
 
     def run() -> list[tuple]:
         trainer = Trainer(preset(name, trials=20, seeds=1, seed=5), paper_scene)
         sim, seen = trainer.sim, []
-        trainer.run_cycle(lambda *_: seen.append((*sim.q[0], sim.steps[0], *sim.end_q[0])))
+        on_step = lambda *_: seen.append((*sim.q[0], sim.steps[0], *sim.end_q[0]))  # noqa: E731
+        trainer.run_cycle(on_step, every)
         return seen
 
     fused = run()
     with monkeypatch.context() as m:
         python_loop(m)
         reference = run()
-    assert len(fused) > 20
+    assert len(fused) > 20 // every
     np.testing.assert_array_equal(np.array(fused), np.array(reference))
-    ends = {row[3:] for row in fused}
-    assert len(ends) == 21  # zeros before the first trial ended, then one per trial
+    if every == 1:
+        ends = {row[3:] for row in fused}
+        assert len(ends) == 21  # zeros before the first trial ended, then one per trial
+
+
+@pytest.mark.parametrize("name", ["ahc-pos", "q-tor"])
+def test_lane_major_and_lockstep_agree_at_every_call(paper_scene, monkeypatch, name):
+    """Between two ``on_step`` calls the lanes run one after the other (lane-major) or,
+    for calls closer than ``LANE_MAJOR_STEPS``, in lockstep: at every call both orders
+    leave every lane in the same state (angles, velocities, step, final state), the
+    callback hears the same totals, and training ends bit for bit the same, also when
+    lanes wait for new starts within a chunk and finish at different times."""
+    answers = [1, 1, 5, None, 13, 2, 40, 1, 3, 64]
+
+    def run(lane_major: bool) -> tuple[Trainer, list[tuple]]:
+        # 70 trials: every lane uses up its block of 64 starts and waits for a refill
+        trainer = Trainer(preset(name, trials=70, seeds=4, seed=9), paper_scene)
+        sim, seen, k = trainer.sim, [], iter(answers * 10**4)
+
+        def on_step(trials: int, successes: int):
+            seen.append((trials, successes, sim.q.tolist(), sim.dq.tolist(),
+                         sim.steps.tolist(), sim.end_q.tolist()))  # fmt: skip
+            return next(k)
+
+        with monkeypatch.context() as m:
+            m.setattr(fastloop, "LANE_MAJOR_STEPS", 1 if lane_major else 10**18)
+            trainer.run_cycle(on_step, every=11)
+        return trainer, seen
+
+    (major, major_seen), (lockstep, lockstep_seen) = run(True), run(False)
+    assert_same(major, lockstep)
+    assert len(major_seen) > 20 and major_seen == lockstep_seen
+    assert len({r["steps"] for r in major.rows}) > 1  # and finished at different times
+    assert_same(major, trained(paper_scene, name, cycles=1, trials=70, seeds=4, seed=9))
 
 
 @pytest.mark.parametrize("name", ["ahc-pos", "q-tor"])

@@ -3,16 +3,17 @@
 What is cross-checked
 ---------------------
 * The planar ABA against ``pin.aba`` on random states, torques and in-plane plus
-  vertical gravity: the packaged arm and generated 1..5-link arms with random lengths,
-  masses, centres of mass off the link axis and off the plane, joint origins turned about
-  the joint axis and offset along it, axes ``-z``, products of inertia, tilted inertial
-  frames, massless flanges, a tip with mass, arms flipped by pi about x, y-up files and a
-  world mount: relative error below 1e-10.  A model with non-zero placement angles
+  vertical gravity: every packaged arm (``armrl/data/urdf``: two and three links) and
+  generated 1..5-link arms with random lengths, masses, centres of mass off the link
+  axis and off the plane, joint origins turned about the joint axis and offset along
+  it, axes ``-z``, products of inertia, tilted inertial frames, massless flanges, a tip
+  with mass, arms flipped by pi about x, y-up files and a world mount: relative error
+  below 1e-10.  A model with non-zero placement angles
   (the same arm, body frames turned) gives the same accelerations.
 * Planar kinematics (frames, end effector, cylinder segments) against
   ``pin.forwardKinematics`` and :class:`armrl.Arm` to 1e-12.
 * Planar distances against coal's ``CollisionChecker.distances`` (to its GJK accuracy,
-  ~1e-6), against the exact planar reference of ``tests/test_collision.py`` (1e-12),
+  ~1e-6), against the exact planar reference of ``tests/chains.py`` (1e-12),
   ``any_collision`` and ``first_contact`` against coal away from contact, and hand-built
   contacts at 1e-9 that coal cannot resolve.
 * Whole control steps: ``BatchSim(backend="numba")`` against ``backend="pinocchio"`` from
@@ -40,7 +41,7 @@ from armrl.fastsim import PlanarChecker, PlanarModel, PlanarStepper
 from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT, BatchSim, sample_starts
 
-from chains import HALF_PI, chain_urdf
+from chains import HALF_PI, chain_urdf, exact_distances
 
 URDF = data_path("urdf", "two_link.urdf")
 ABA_RTOL = 1e-10
@@ -103,15 +104,28 @@ def random_arm(folder: Path, n: int, seed: int) -> armrl.Arm:
     return armrl.load_arm(path, gravity=gravity)
 
 
-ARMS = ["two_link"] + [f"chain{n}-{seed}" for n in (1, 2, 3, 4, 5) for seed in range(4)]
+# every URDF armrl ships (armrl/data/urdf, the same files as the repository's urdf/)
+PACKAGED = sorted(path.stem for path in URDF.parent.glob("*.urdf"))
+ARMS = PACKAGED + [f"chain{n}-{seed}" for n in (1, 2, 3, 4, 5) for seed in range(4)]
 
 
 @pytest.fixture(scope="module", params=ARMS)
 def arm(request, tmp_path_factory) -> armrl.Arm:
-    if request.param == "two_link":
-        return armrl.load_arm(URDF)
+    if request.param in PACKAGED:
+        return armrl.load_arm(data_path("urdf", f"{request.param}.urdf"))
     n, seed = (int(x) for x in request.param.removeprefix("chain").split("-"))
     return random_arm(tmp_path_factory.mktemp(request.param), n, seed)
+
+
+def test_every_packaged_urdf_is_checked() -> None:
+    """The ABA, kinematics and distance checks here run on every URDF in the package and
+    in the repository's ``urdf/`` folder (when the tests run from a checkout)."""
+    assert {"two_link", "three_link"} <= set(PACKAGED)
+    checkout = Path(__file__).resolve().parents[1] / "urdf"
+    if checkout.is_dir():
+        for path in checkout.glob("*.urdf"):
+            assert path.stem in PACKAGED, path
+            assert path.read_bytes() == data_path("urdf", path.name).read_bytes(), path
 
 
 def random_states(arm: armrl.Arm, rng: np.random.Generator, count: int):
@@ -320,8 +334,7 @@ def test_distances_match_coal(arm: armrl.Arm) -> None:
     assert (want < 0).sum() > 20 and (want > 0).sum() > 500  # both sides really exercised
     np.testing.assert_allclose(got, want, rtol=0, atol=DIST_TOL)
     np.testing.assert_array_equal(ours.distances(q[7]), got[7])
-    reference = pytest.importorskip("test_collision")  # the exact planar distance
-    exact = np.array([reference.exact_distances(arm, coal.obstacles, x) for x in q])
+    exact = np.array([exact_distances(arm, coal.obstacles, x) for x in q])  # exact planar
     np.testing.assert_allclose(got, exact, rtol=0, atol=1e-12)
 
     closest = got.min(axis=1)
@@ -339,13 +352,12 @@ def test_distances_match_coal(arm: armrl.Arm) -> None:
 
 
 def test_distances_match_exact_planar_reference() -> None:
-    """Against the independent exact planar distance of ``tests/test_collision.py``."""
-    reference = pytest.importorskip("test_collision")
+    """Against the independent exact planar distance of ``tests/chains.py``."""
     arm = armrl.load_arm(URDF)
     for seed in (2, 3):
         rng, obstacles, ours, _ = _checkers(arm, seed)
         q = rng.uniform(arm.lower, arm.upper, (500, 2))
-        want = np.array([reference.exact_distances(arm, obstacles, x) for x in q])
+        want = np.array([exact_distances(arm, obstacles, x) for x in q])
         np.testing.assert_allclose(ours.distances(q), want, rtol=0, atol=1e-12)
 
 
