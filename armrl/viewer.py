@@ -823,6 +823,8 @@ class TrainingView:
         self._prev = None  # time of the previous step-by-step call
         self._step_seconds = 0.0  # wall time of a control step, measured step by step
         self._ask = 1  # control steps to ask for between frames (see callback)
+        self._idle_at = None  # time of the previous call between frames
+        self._idle_step = 0.0  # wall time of a control step between frames
         steps = sim.scene.config.sim.max_steps
         self._rec = np.zeros((steps + 1, sim.n))
         self._rec[:] = sim.q[lane]
@@ -838,21 +840,33 @@ class TrainingView:
         calling ``then`` (e.g. a progress line) first.
 
         It returns how many control steps from now it wants to be called again: 1
-        while it records a trial, about a quarter of a frame's worth of steps between
-        frames.  A loop that honours the answer runs at full speed between frames;
-        one that calls every step regardless works the same, at the cost of one clock
-        reading per step.
+        while it records a trial; between frames, the steps left until the next frame
+        is due, at the loop's pace measured between these calls.  A loop that
+        honours the answer runs at full speed between frames; one that calls every
+        step regardless works the same, at the cost of one clock reading per step.
         """
-        clock, watch = time.perf_counter, self._watch
+        clock, watch, pace = time.perf_counter, self._watch, self._pace
 
         def on_step(trials: int, successes: int) -> int:
             if then is not None:
                 then(trials, successes)
-            if self._mode or clock() >= self._next:
+            now = clock()
+            if self._mode or now >= self._next:
                 return watch()
-            return self._ask
+            return pace(now)
 
         return on_step
+
+    def _pace(self, now: float) -> int:
+        """A call between frames: the steps to ask for, those left until the next frame is
+        due at the pace of the steps since the previous call."""
+        if self._idle_at is not None:
+            self._idle_step = (now - self._idle_at) / self._ask
+        self._idle_at = now
+        if self._idle_step > 0:
+            steps = min((self._next - now) / self._idle_step, MAX_IDLE_STEPS)  # inf: off
+            self._ask = max(math.ceil(steps), 1)
+        return self._ask
 
     def _watch(self) -> int:
         """A call while a frame is due: wait for a trial to start, record it step by
@@ -880,12 +894,11 @@ class TrainingView:
             self._draw(self._row, self._first, s)
             return self._idle()
         if s < self._last:  # the trial is over (the lane stands at its next start)
-            window = 0.0 if self._slow else now - self._opened
             end = self._last + 1  # the step in which the trial ended
             self._rec[end] = self._end
-            self._draw(self._end, self._first, end, window)
-            if self._slow and self.enabled:
-                self._record_from(s)  # trials outlast frames: record every one
+            self._draw(self._end, self._first, end, now - self._opened)
+            if self._slow and self.enabled and time.perf_counter() >= self._next:
+                self._record_from(s)  # trials outlast frames: record the next one too
                 self._opened = now
                 return 1
             return self._idle()
@@ -893,7 +906,8 @@ class TrainingView:
         self._last = s
         if now >= self._next + (0.0 if self._slow else self.period):
             self._slow = True  # the trial outlasts a frame: draw it so far
-            self._draw(self._row, self._first, s)
+            self._draw(self._row, self._first, s, now - self._opened)
+            self._opened = now
         return 1
 
     def _record_from(self, s: int) -> None:
@@ -901,8 +915,9 @@ class TrainingView:
         self._rec[s] = self._row
 
     def _idle(self) -> int:
-        """Back to waiting for the next frame: ask for a quarter of a frame's steps."""
-        self._mode, self._prev = _IDLE, None
+        """Back to waiting for the next frame: ask for a quarter of a frame's steps, at
+        the pace measured while recording (:meth:`_pace` refines it)."""
+        self._mode, self._prev, self._idle_at = _IDLE, None, None
         if self._step_seconds > 0:
             steps = 0.25 * self.period / self._step_seconds
             self._ask = int(min(max(steps, 1), MAX_IDLE_STEPS))

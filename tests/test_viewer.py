@@ -618,7 +618,7 @@ def test_frames_are_throttled_and_show_whole_trials(
         monkeypatch.setattr(viewer_module, "time", clock)
         trails = _watch_frames(view, clock, draw)
         on_step = view.callback()
-        steps = calls = 0
+        steps = calls = idle_calls = 0
         wanted = 1
         while clock.now < 1.0:
             # trial k starts 1 rad further on in joint 1 than trial k - 1 ended
@@ -633,12 +633,14 @@ def test_frames_are_throttled_and_show_whole_trials(
                 continue
             wanted = on_step(steps, 0)
             calls += 1
+            idle_calls += wanted > 1
             assert isinstance(wanted, int) and wanted >= 1
         wall = clock.now
         monkeypatch.undo()
         view.close()
-    if honour:  # between frames it asks for many steps at a time
+    if honour:  # between frames it asks for the steps until the next frame is due
         assert calls < steps / 5, (calls, steps)
+        assert idle_calls <= 2 * (view.frames + 1), (idle_calls, view.frames)
     # at most one frame per 1/fps, and per draw/budget when drawing is slow
     least_gap = max(1.0 / fps, draw / budget)
     assert 2 <= view.frames + view.skipped <= wall / least_gap + 1, (view.frames, wall)
