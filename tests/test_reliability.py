@@ -267,14 +267,20 @@ def _sigint(monkeypatch, cycle: int, during: bool) -> None:
     monkeypatch.setattr(Trainer, "run_cycle", run_cycle)
 
 
-def test_sigint_before_the_first_checkpoint_then_resume_is_exact(tmp_path, capsys, monkeypatch):
+def _interrupted(tmp_path, capsys, monkeypatch, during: bool) -> tuple[Path, Path, str]:
+    """An uninterrupted run, and the same run stopped by SIGINT during (or right after)
+    its cycle 1; returns both directories and what the stopped one printed on stderr."""
     ref = _small_run(tmp_path, "ref")
     run = tmp_path / "run"
     argv = ["train", "q-tor", "--cycles", "2", "--trials", "30", "--seeds", "2"]
     with monkeypatch.context() as patch:
-        _sigint(patch, cycle=1, during=True)
+        _sigint(patch, cycle=1, during=during)
         assert main(argv + ["--out", str(run)]) == 130
-    err = capsys.readouterr().err
+    return ref, run, capsys.readouterr().err
+
+
+def test_sigint_before_the_first_checkpoint_then_resume_is_exact(tmp_path, capsys, monkeypatch):
+    ref, run, err = _interrupted(tmp_path, capsys, monkeypatch, during=True)
     assert "stopped by SIGINT during cycle 1; no cycle had ended" in err
     assert f"armrl train --resume {run}" in err
     assert sorted(p.name for p in run.iterdir()) == ["config.toml"]  # no checkpoint yet
@@ -284,13 +290,7 @@ def test_sigint_before_the_first_checkpoint_then_resume_is_exact(tmp_path, capsy
 
 
 def test_a_signal_after_a_cycles_last_step_keeps_the_cycle(tmp_path, capsys, monkeypatch):
-    ref = _small_run(tmp_path, "ref")
-    run = tmp_path / "run"
-    argv = ["train", "q-tor", "--cycles", "2", "--trials", "30", "--seeds", "2"]
-    with monkeypatch.context() as patch:
-        _sigint(patch, cycle=1, during=False)
-        assert main(argv + ["--out", str(run)]) == 130
-    err = capsys.readouterr().err
+    ref, run, err = _interrupted(tmp_path, capsys, monkeypatch, during=False)
     assert "stopped by SIGINT after cycle 1; the checkpoint after cycle 1 is kept" in err
     with np.load(run / NAME) as data:
         assert int(data["cycle"]) == 1  # the completed cycle was not thrown away
