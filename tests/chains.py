@@ -1,5 +1,6 @@
-"""Planar serial arms for the tests: their URDF text (``from chains import chain_urdf``)
-and the exact planar distance of their links to obstacles (``exact_distances``).
+"""Planar serial arms for the tests: their URDF text (``from chains import chain_urdf``),
+random obstacles around them (``random_obstacles``) and the exact planar distance of
+their links to obstacles (``exact_distances``).
 
 One generator serves ``tests/test_robot.py``, ``tests/test_dynamics.py`` and
 ``tests/test_fastsim.py``: every oddity a test needs (centres of mass off the link axis,
@@ -309,3 +310,22 @@ def exact_distances(arm: armrl.Arm, obstacles, q: np.ndarray) -> np.ndarray:
         foot = footprint(seg[k, 0], seg[k, 1], cyl.radius)
         out.extend(obstacle_outline_signed(foot, o) for o in obstacles)
     return np.array(out)
+
+
+def random_obstacles(
+    rng: np.random.Generator, circles: int, boxes: int, reach: float = 1.0
+) -> tuple[Obstacle, ...]:
+    """Obstacles scattered over the workspace (centres between 0.15 and ``reach`` from the
+    base), sized like the links."""
+    out = []
+    for k in range(circles + boxes):
+        r, phi = rng.uniform(0.15, reach), rng.uniform(-np.pi, np.pi)
+        center = (r * np.cos(phi), r * np.sin(phi))
+        if k < circles:
+            out.append(Obstacle(f"c{k}", "circle", center, radius=rng.uniform(0.03, 0.15)))
+        else:
+            size = tuple(rng.uniform(0.03, 0.3, size=2))
+            out.append(
+                Obstacle(f"b{k}", "box", center, size=size, angle=rng.uniform(-np.pi, np.pi))
+            )
+    return tuple(out)

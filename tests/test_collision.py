@@ -21,7 +21,14 @@ import pytest
 import armrl
 from armrl.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
 
-from chains import exact_distances, footprint, point_rect_signed, polygon_signed, rectangle
+from chains import (
+    exact_distances,
+    footprint,
+    point_rect_signed,
+    polygon_signed,
+    random_obstacles,
+    rectangle,
+)
 
 # coal's GJK/EPA (default gjk_tolerance 1e-6) agrees with the exact planar distance to
 # 1.0e-6 within 1 cm of contact and to 1.9e-6 at a metre (measured over ~10^4 pairs); box
@@ -53,22 +60,6 @@ def test_planar_geometry_helpers():
 @pytest.fixture(scope="module")
 def arm() -> armrl.Arm:
     return armrl.load_scene().arm
-
-
-def random_obstacles(rng: np.random.Generator, circles: int, boxes: int) -> tuple[Obstacle, ...]:
-    """Obstacles scattered over the arm's workspace, sized like the links."""
-    out = []
-    for k in range(circles + boxes):
-        r, phi = rng.uniform(0.15, 1.0), rng.uniform(-np.pi, np.pi)
-        center = (r * np.cos(phi), r * np.sin(phi))
-        if k < circles:
-            out.append(Obstacle(f"c{k}", "circle", center, radius=rng.uniform(0.03, 0.15)))
-        else:
-            size = tuple(rng.uniform(0.03, 0.3, size=2))
-            out.append(
-                Obstacle(f"b{k}", "box", center, size=size, angle=rng.uniform(-np.pi, np.pi))
-            )
-    return tuple(out)
 
 
 def random_q(arm: armrl.Arm, rng: np.random.Generator, count: int) -> np.ndarray:

@@ -41,7 +41,7 @@ from armrl.fastsim import PlanarChecker, PlanarModel, PlanarStepper
 from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT, BatchSim, sample_starts
 
-from chains import HALF_PI, chain_urdf, exact_distances
+from chains import HALF_PI, chain_urdf, exact_distances, random_obstacles
 
 URDF = data_path("urdf", "two_link.urdf")
 ABA_RTOL = 1e-10
@@ -294,24 +294,6 @@ def test_backend_argument() -> None:
 
 
 # -- collisions -----------------------------------------------------------------------------------
-def random_obstacles(
-    rng: np.random.Generator, circles: int, boxes: int, reach: float = 1.0
-) -> tuple[Obstacle, ...]:
-    """Obstacles scattered over the workspace, sized like the links."""
-    out = []
-    for k in range(circles + boxes):
-        r, phi = rng.uniform(0.15, reach), rng.uniform(-np.pi, np.pi)
-        center = (r * np.cos(phi), r * np.sin(phi))
-        if k < circles:
-            out.append(Obstacle(f"c{k}", "circle", center, radius=rng.uniform(0.03, 0.15)))
-        else:
-            size = tuple(rng.uniform(0.03, 0.3, size=2))
-            out.append(
-                Obstacle(f"b{k}", "box", center, size=size, angle=rng.uniform(-np.pi, np.pi))
-            )
-    return tuple(out)
-
-
 def _checkers(arm: armrl.Arm, seed: int):
     rng = np.random.default_rng(seed)
     reach = arm.reach()[1]
