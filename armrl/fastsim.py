@@ -665,18 +665,23 @@ def _cyl_world(cyl, i, fr):  # pragma: no cover
 
 
 @nb.njit(cache=True, inline="always")
+def _apart(cyl, obs, i, k, ax, ay, bx, by, slack):  # pragma: no cover
+    """Whether the bounding circles of cylinder ``i`` (axis ``a``-``b``) and obstacle
+    ``k`` are more than ``slack`` apart: the broad phase before :func:`_pair_distance`."""
+    dx = obs[k, O_CX] - 0.5 * (ax + bx)
+    dy = obs[k, O_CY] - 0.5 * (ay + by)
+    reach = cyl[i, C_BOUND] + obs[k, O_BOUND] + slack
+    return dx * dx + dy * dy > reach * reach
+
+
+@nb.njit(cache=True, inline="always")
 def _first_contact_lane(cyl, obs, fr):  # pragma: no cover
     """Index (cylinder-major) of the first touching pair, or -1."""
     nobs = obs.shape[0]
     for i in range(cyl.shape[0]):
         ax, ay, bx, by = _cyl_world(cyl, i, fr)
-        mx = 0.5 * (ax + bx)
-        my = 0.5 * (ay + by)
         for k in range(nobs):
-            dx = obs[k, O_CX] - mx
-            dy = obs[k, O_CY] - my
-            reach = cyl[i, C_BOUND] + obs[k, O_BOUND] + _BOUND_SLACK
-            if dx * dx + dy * dy > reach * reach:
+            if _apart(cyl, obs, i, k, ax, ay, bx, by, _BOUND_SLACK):
                 continue
             if _pair_distance(ax, ay, bx, by, cyl[i, C_RADIUS], obs, k, False) <= 0.0:
                 return i * nobs + k
@@ -727,14 +732,9 @@ def screen_starts(
         closest = np.inf
         for i in range(cyl.shape[0]):
             ax, ay, bx, by = _cyl_world(cyl, i, fr)
-            mx = 0.5 * (ax + bx)
-            my = 0.5 * (ay + by)
             for k in range(nobs):
-                dx = obs[k, O_CX] - mx
-                dy = obs[k, O_CY] - my
-                reach = cyl[i, C_BOUND] + obs[k, O_BOUND] + band
-                if dx * dx + dy * dy > reach * reach:
-                    continue  # the bounding circles are more than band apart
+                if _apart(cyl, obs, i, k, ax, ay, bx, by, band):
+                    continue
                 d = _pair_distance(ax, ay, bx, by, cyl[i, C_RADIUS], obs, k, True)
                 closest = min(closest, d)
         unsure[b] = abs(closest) <= band or abs(r - far) <= band
