@@ -30,6 +30,10 @@ import pinocchio as pin
 from armrl.errors import URDFError
 
 MAX_URDF_BYTES = 5_000_000
+# beyond these a URDF describes no arm, and the numbers would overflow on the way
+MAX_OFFSET = 1e3  # metres from an origin's frame
+MAX_MASS = 1e6  # kg per link
+MAX_INERTIA = 1e6  # kg m^2, each component of a link's inertia tensor
 _AXIS_TOL = 1e-9
 
 
@@ -101,7 +105,11 @@ def _parse_xml(path: Path) -> ET.Element:
 def _check_origin(elem: ET.Element, what: str, path: Path) -> None:
     origin = elem.find("origin")
     if origin is not None:
-        _floats(origin.get("xyz", "0 0 0"), 3, f"{what} origin xyz", path)
+        xyz = _floats(origin.get("xyz", "0 0 0"), 3, f"{what} origin xyz", path)
+        if max(map(abs, xyz)) > MAX_OFFSET:
+            raise URDFError(
+                f"{path}: {what} origin xyz: {xyz} is more than {MAX_OFFSET:g} m from its frame"
+            )
         _floats(origin.get("rpy", "0 0 0"), 3, f"{what} origin rpy", path)
 
 
@@ -170,8 +178,8 @@ def _check_inertial(link: ET.Element, path: Path) -> float:
     if mass_el is None:
         raise URDFError(f"{path}: link '{name}': <inertial> without <mass>")
     mass = _number(mass_el, "value", f"link '{name}' mass", path)
-    if mass < 0:
-        raise URDFError(f"{path}: link '{name}': negative mass {mass}")
+    if not 0 <= mass <= MAX_MASS:
+        raise URDFError(f"{path}: link '{name}': mass {mass} is outside [0, {MAX_MASS:g}] kg")
     inertia = inertial.find("inertia")
     if inertia is None:
         raise URDFError(f"{path}: link '{name}': <inertial> without <inertia>")
@@ -180,6 +188,10 @@ def _check_inertial(link: ET.Element, path: Path) -> float:
         _number(inertia, k, f"link '{name}' inertia", path) for k in keys
     )
     matrix = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    if abs(matrix).max() > MAX_INERTIA:
+        raise URDFError(
+            f"{path}: link '{name}': an inertia component exceeds {MAX_INERTIA:g} kg m^2"
+        )
     if np.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, abs(matrix).max()):
         raise URDFError(f"{path}: link '{name}': inertia matrix is not positive semi-definite")
     return mass
@@ -233,8 +245,11 @@ def _check_structure(root: ET.Element, path: Path) -> None:
             xyz = _floats(
                 axis.get("xyz") if axis is not None else "1 0 0", 3, f"joint '{name}' axis", path
             )
-            if np.linalg.norm(xyz) < 1e-9:
+            size = max(map(abs, xyz))  # not a norm: it would overflow on 1e308
+            if size < 1e-9:
                 raise URDFError(f"{path}: joint '{name}': zero axis")
+            if size > 1e150:  # urdfdom's normalisation would overflow to a zero axis
+                raise URDFError(f"{path}: joint '{name}': axis {xyz} is too large to normalise")
             limit = joint.find("limit")
             if limit is None:
                 raise URDFError(f"{path}: joint '{name}': revolute joint without <limit>")
@@ -580,7 +595,9 @@ def load_arm(path: str | os.PathLike, gravity=(0.0, 0.0, 0.0), tip_frame: str | 
     Raises
     ------
     armrl.URDFError
-        If the file is missing, malformed or not a planar serial arm; the
-        message names the file and the fault.
+        If the file is missing, malformed or not a planar serial arm, or holds numbers
+        no arm has (non-finite ones, origins beyond :data:`MAX_OFFSET` m, masses beyond
+        :data:`MAX_MASS` kg, inertias beyond :data:`MAX_INERTIA` kg m^2); the message
+        names the file and the fault.
     """
     return Arm(path, gravity=gravity, tip_frame=tip_frame)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import re
 import time
+import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -120,8 +121,10 @@ def write(tmp_path: Path, text: str | bytes, name: str = "arm.urdf") -> Path:
 
 
 def refused(path: Path, word: str, **kwargs) -> str:
-    """Load ``path``, expect a ``URDFError`` naming it and containing ``word`` (a regex)."""
-    with pytest.raises(URDFError) as info:
+    """Load ``path``, expect a ``URDFError`` naming it and containing ``word`` (a regex),
+    with no numerical warning on the way."""
+    with warnings.catch_warnings(), pytest.raises(URDFError) as info:
+        warnings.simplefilter("error", RuntimeWarning)
         load_arm(path, **kwargs)
     message = str(info.value)
     assert isinstance(info.value, ValueError)
@@ -162,6 +165,18 @@ NON_FINITE = [
 ]
 
 MUTATIONS = [
+    # an axis whose normalisation would overflow (urdfdom would make it zero)
+    pytest.param(
+        [(J1_ORIGIN, J1_ORIGIN.replace('axis xyz="0 0 1"', 'axis xyz="0 0 1e308"'))],
+        "too large to normalise",
+        id="axis-1e308",
+    ),
+    # a joint origin beyond any arm (norms of it would overflow)
+    pytest.param(
+        [(J2_ORIGIN, J2_ORIGIN.replace('xyz="0.5 0 0"', 'xyz="0.5 1e308 0"'))],
+        "m from its frame",
+        id="joint-origin-1e308",
+    ),
     # not planar
     pytest.param(
         [(J1_ORIGIN, J1_ORIGIN.replace("0 0 1", "1 0 0"))], "not about z|planar", id="axis-x"
@@ -232,7 +247,13 @@ MUTATIONS = [
     # mass and inertia
     pytest.param([(L1_INERTIAL, "")], "no mass", id="moving-link-without-inertial"),
     pytest.param([(L1_MASS, '<mass value="0"/>')], "no mass", id="moving-link-zero-mass"),
-    pytest.param([(L1_MASS, '<mass value="-0.5"/>')], "negative mass", id="negative-mass"),
+    pytest.param([(L1_MASS, '<mass value="-0.5"/>')], r"mass -0.5 is outside", id="negative-mass"),
+    pytest.param([(L1_MASS, '<mass value="1e308"/>')], r"mass 1e\+308 is outside", id="mass-1e308"),
+    pytest.param(
+        [(INERTIA, INERTIA.replace('izz="0.0105"', 'izz="1e308"'))],
+        "inertia component exceeds",
+        id="inertia-1e308",
+    ),
     pytest.param([(L1_MASS, "")], "without <mass>", id="inertial-without-mass"),
     pytest.param([(L1_MASS, "<mass/>")], "missing attribute 'value'", id="mass-without-value"),
     pytest.param([(INERTIA, "")], "without <inertia>", id="inertial-without-inertia"),
@@ -555,9 +576,12 @@ def test_mesh_absolute_path_inside_folder_is_refused_too(arm_folder: Path) -> No
 
 # -- fuzz: damaged files raise URDFError and nothing else ----------------------------------------
 def _loads_or_refuses(path: Path) -> None:
-    """``path`` loads as a planar arm or raises ``URDFError`` naming it; nothing else."""
+    """``path`` loads as a planar arm or raises ``URDFError`` naming it; nothing else, not
+    even a numerical warning (an overflow on the way to the answer)."""
     try:
-        arm = load_arm(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            arm = load_arm(path)
     except URDFError as exc:
         assert str(path) in str(exc)
     else:  # a harmless edit: still a planar arm
