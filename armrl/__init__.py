@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from armrl.env import ArmEnv
+from armrl.envs.arm_env import ArmEnv
 from armrl.errors import ConfigError, PlanarModelError, SceneError, URDFError
-from armrl.robot import Arm, load_arm
-from armrl.scene import Scene, load_scene
+from armrl.model.arm import Arm, load_arm
+from armrl.model.scene import Scene, load_scene
 
 __version__ = "0.1.0"
 __all__ = [
@@ -28,4 +28,4 @@ __all__ = [
 ]
 
 if "armrl/TwoLinkReach-v0" not in gym.registry:
-    gym.register(id="armrl/TwoLinkReach-v0", entry_point="armrl.env:ArmEnv")
+    gym.register(id="armrl/TwoLinkReach-v0", entry_point="armrl.envs.arm_env:ArmEnv")

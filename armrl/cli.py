@@ -56,7 +56,7 @@ def _override(table: dict, assignment: str) -> None:
 
 def _train_config(args: argparse.Namespace):
     from armrl.config import read_toml
-    from armrl.experiment import config_from_table
+    from armrl.train.trainer import config_from_table
 
     table = read_toml(Path(args.config)) if args.config else {}
     for name in ("cycles", "trials", "seeds", "seed", "threads"):
@@ -157,8 +157,7 @@ RESUME_FIXED = {
 def _start_run(args: argparse.Namespace):
     """The trainer, run directory and training wall time so far of ``armrl train``: a new
     run, or one resumed from its checkpoint (from cycle 0 if it was stopped before one)."""
-    from armrl.experiment import default_out
-    from armrl.runs import (
+    from armrl.train.runs import (
         RUN_FILES,
         clear_run,
         make_trainer,
@@ -166,6 +165,7 @@ def _start_run(args: argparse.Namespace):
         resume_run,
         write_config,
     )
+    from armrl.train.trainer import default_out
 
     if args.resume:
         given = [
@@ -212,7 +212,7 @@ def _start_run(args: argparse.Namespace):
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from armrl.runs import save_cycle, write_summary
+    from armrl.train.runs import save_cycle, write_summary
 
     trainer, out, wall = _start_run(args)
     config = trainer.config
@@ -221,7 +221,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     in_cycle = False
     try:
         if args.view:
-            from armrl.viewer import train_view
+            from armrl.viz.viewer import train_view
 
             view = train_view(trainer, host=args.view_host)
         started = time.perf_counter()
@@ -272,8 +272,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from armrl.runs import load_run
-    from armrl.viewer import Viewer, ViewerError, record_trials
+    from armrl.train.runs import load_run
+    from armrl.viz.viewer import Viewer, ViewerError, record_trials
 
     config, scene, agent = load_run(Path(args.run))
     trials = record_trials(scene, agent, config.control, args.trials, seed=args.seed)
@@ -302,8 +302,8 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from armrl.experiment import evaluate
-    from armrl.runs import load_run
+    from armrl.train.runs import load_run
+    from armrl.train.trainer import evaluate
 
     config, scene, agent = load_run(Path(args.run))
     print(f"{config.experiment}: {agent.batch} agent(s), {args.trials} trials each")
@@ -321,8 +321,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from armrl.experiment import EXPERIMENTS
-    from armrl.reproduce import reproduce
+    from armrl.tools.reproduce import reproduce
+    from armrl.train.trainer import EXPERIMENTS
 
     out = Path(args.out)
     print(f"armrl reproduce: budget {args.budget} -> {out}")
@@ -346,8 +346,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_urdf_make(args: argparse.Namespace) -> int:
-    from armrl.robot import load_arm
-    from armrl.urdfgen import write_planar_arm
+    from armrl.model.arm import load_arm
+    from armrl.model.urdfgen import write_planar_arm
 
     n = args.links
     lengths = args.lengths or [1.0 / n] * n
@@ -366,7 +366,7 @@ def cmd_urdf_make(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from armrl.scene import load_scene
+    from armrl.model.scene import load_scene
 
     scene = load_scene(args.scene, urdf=args.urdf)
     arm = scene.arm
@@ -395,7 +395,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from armrl.env import ArmEnv
+    from armrl.envs.arm_env import ArmEnv
 
     env = ArmEnv(args.scene, control=args.control)
     obs, info = env.reset(seed=args.seed)
@@ -418,13 +418,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from armrl.sweep import cmd_sweep as run
+    from armrl.tools.sweep import cmd_sweep as run
 
     return run(args)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from armrl.bench import main_bench
+    from armrl.tools.bench import main_bench
 
     return main_bench(quick=args.quick, as_json=args.json)
 
@@ -432,7 +432,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_crosscheck(args: argparse.Namespace) -> int:
     import json
 
-    from armrl.crosscheck import Perturbation, Tolerances, format_report, run_crosscheck
+    from armrl.tools.crosscheck import Perturbation, Tolerances, format_report, run_crosscheck
 
     tolerances = Tolerances(
         acceleration=args.accel_tol,
@@ -473,7 +473,7 @@ def _positive(kind):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from armrl.experiment import EXPERIMENTS
+    from armrl.train.trainer import EXPERIMENTS
 
     parser = argparse.ArgumentParser(prog="armrl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -585,7 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="short measurements (a few seconds)")
     p.set_defaults(func=cmd_bench)
 
-    from armrl.crosscheck import Tolerances
+    from armrl.tools.crosscheck import Tolerances
 
     tol = Tolerances()
     p = sub.add_parser(

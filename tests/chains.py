@@ -15,7 +15,7 @@ obstacle) pair is the planar signed distance between the link's rectangular foot
 (its axis segment widened by the radius on both sides) and the obstacle's outline: for
 a circle, the signed distance of its centre to the rectangle less the radius; for a
 box, vertex-to-edge distances when apart and the separating-axis overlap when they
-overlap.  It shares no code with coal or :mod:`armrl.fastsim`, which
+overlap.  It shares no code with coal or :mod:`armrl.sim.planar`, which
 ``tests/test_collision.py`` and ``tests/test_fastsim.py`` hold against it.
 """
 
@@ -26,7 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 
 import armrl
-from armrl.collision import Obstacle
+from armrl.model.collision import Obstacle
 
 HALF_PI = "1.5707963267948966"  # repr(math.pi / 2): the quarter turn as exporters write it
 

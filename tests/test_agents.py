@@ -1,4 +1,4 @@
-"""Tests of the learners of :mod:`armrl.agents` against the paper's update rules.
+"""Tests of the learners of :mod:`armrl.learn.agents` against the paper's update rules.
 
 Every rule is checked on hand-built cases with a tiny tile coder (two tilings,
 four cells per joint angle, states placed at cell centres so that no two of
@@ -32,10 +32,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from armrl.agents import AgentConfig, AHCAgent, QAgent, make_agent
-from armrl.cmac import CMACConfig
 from armrl.config import from_table
 from armrl.errors import ConfigError
+from armrl.learn.agents import AgentConfig, AHCAgent, QAgent, make_agent
+from armrl.learn.tiles import CMACConfig
 
 LOWER = np.array([-1.0, -1.0])
 UPPER = np.array([1.0, 1.0])

@@ -15,10 +15,10 @@ import math
 
 import pytest
 
-from armrl import bench
 from armrl.cli import PROGRESS_STEPS, main
-from armrl.experiment import EXPERIMENTS
-from armrl.sim import BACKENDS
+from armrl.sim.batch import BACKENDS
+from armrl.tools import bench
+from armrl.train.trainer import EXPERIMENTS
 
 
 @pytest.fixture(scope="module")

@@ -1,14 +1,14 @@
 """Tests of the CMAC tile coder, the CMAC weight tables and the per-lane random streams.
 
-The tile coder (:class:`armrl.cmac.TileCoder`) must give every state exactly
+The tile coder (:class:`armrl.learn.tiles.TileCoder`) must give every state exactly
 one cell per tiling, inside that tiling's block of the weight vector,
 deterministically; states outside the box fall into the edge cells;
 neighbouring states share most cells and distant ones none.  A CMAC
-(:class:`armrl.cmac.CMAC`) trained by least mean squares fits a smooth function
-of the arm's 4-D state, and :meth:`~armrl.cmac.CMAC.update` loses no update
+(:class:`armrl.learn.tiles.CMAC`) trained by least mean squares fits a smooth function
+of the arm's 4-D state, and :meth:`~armrl.learn.tiles.CMAC.update` loses no update
 (checked against ``np.add.at``).  The agents' memory accounting is the bytes of
 their arrays, compared with the paper's Table 1.  The SplitMix64 streams of
-:mod:`armrl.cmac` are deterministic, give uniform and normal deviates with the
+:mod:`armrl.learn.tiles` are deterministic, give uniform and normal deviates with the
 right moments, and the streams of different lanes are independent: drawing in
 one lane leaves the others untouched and no lane's stream is a shifted copy of
 another's.
@@ -20,8 +20,8 @@ import numba as nb
 import numpy as np
 import pytest
 
-from armrl.agents import Q_POS_ACTIONS, AgentConfig, AHCAgent, QAgent
-from armrl.cmac import CMAC, CMACConfig, TileCoder, normal, seed_streams, uniform
+from armrl.learn.agents import Q_POS_ACTIONS, AgentConfig, AHCAgent, QAgent
+from armrl.learn.tiles import CMAC, CMACConfig, TileCoder, normal, seed_streams, uniform
 
 # the packaged two-link arm's joint limits (armrl/data/urdf/two_link.urdf)
 LOWER = np.array([-2.8, -2.6])

@@ -1,4 +1,4 @@
-"""Tests of :class:`armrl.collision.CollisionChecker`, the FCL (coal) collision layer.
+"""Tests of :class:`armrl.model.collision.CollisionChecker`, the FCL (coal) collision layer.
 
 Every link collision cylinder of the planar arm lies in the arm's plane and every
 obstacle is a prism extruded along z, so the exact signed distance of a
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import armrl
-from armrl.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
+from armrl.model.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
 
 from chains import (
     exact_distances,

@@ -1,8 +1,8 @@
 """``armrl crosscheck``: armrl against PyBullet (and MuJoCo) on every URDF and on generated arms.
 
-The check is run through its Python API (:func:`armrl.crosscheck.run_crosscheck`)
+The check is run through its Python API (:func:`armrl.tools.crosscheck.run_crosscheck`)
 on every URDF under ``urdf/`` and on random 2..5-link arms written by
-:func:`armrl.urdfgen.write_planar_arm`, each in a scene with obstacles, and once
+:func:`armrl.model.urdfgen.write_planar_arm`, each in a scene with obstacles, and once
 through ``armrl.cli.main``.  Each run must stay within the default tolerances
 and must not be vacuous (the arms move, some configurations touch an obstacle,
 some do not).  A PyBullet copy with wrong masses or shifted obstacles must make
@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from armrl import cli, load_arm
-from armrl import crosscheck as cc
-from armrl.scene import scene_from_table
-from armrl.urdfgen import write_planar_arm
+from armrl.model.scene import scene_from_table
+from armrl.model.urdfgen import write_planar_arm
+from armrl.tools import crosscheck as cc
 
 pytest.importorskip("pybullet")
 

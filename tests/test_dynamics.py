@@ -10,7 +10,7 @@ What is cross-checked
   flipped axes, products of inertia, rotated inertial frames, massless flanges, a tip
   with mass): relative error below 1e-9 (measured: at most 5e-14).  ``M`` is also held against
   ``pin.crba`` and ``h`` against ``pin.rnea``.
-* A trajectory of :class:`armrl.sim.BatchSim` (torque mode, constant torque, 0.5 s)
+* A trajectory of :class:`armrl.sim.batch.BatchSim` (torque mode, constant torque, 0.5 s)
   against ``p.stepSimulation`` with ``TORQUE_CONTROL`` from the same state: PyBullet
   integrates with the same semi-implicit Euler step (velocity first, then position
   with the new velocity), and the two agree to rounding (measured: at most 3e-15 in q and dq).
@@ -36,8 +36,8 @@ import pinocchio as pin
 import pytest
 
 from armrl import Arm, load_arm
-from armrl.scene import scene_from_table
-from armrl.sim import NONE, BatchSim
+from armrl.model.scene import scene_from_table
+from armrl.sim.batch import NONE, BatchSim
 
 from chains import chain_urdf
 

@@ -1,7 +1,7 @@
-"""Tests of the compiled training and evaluation loop (:mod:`armrl.fastloop`).
+"""Tests of the compiled training and evaluation loop (:mod:`armrl.train.fused`).
 
 The fused kernels must give bit for bit what the Python loop
-(:func:`armrl.experiment.step_loop`, one ``act``/``step``/``learn`` round trip per
+(:func:`armrl.train.trainer.step_loop`, one ``act``/``step``/``learn`` round trip per
 control step) gives: the metric rows, the learners' weights, queues and random
 streams, and the start samplers' buffers, for all four experiments, several lanes,
 the two-link and the three-link (hashed CMAC) scenes, with and without an
@@ -19,11 +19,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from armrl import fastloop
-from armrl.agents import AgentConfig, QAgent, make_agent
-from armrl.cmac import CMACConfig
-from armrl.experiment import EXPERIMENTS, Trainer, evaluate, preset
-from armrl.scene import data_path, load_scene
+from armrl.learn.agents import AgentConfig, QAgent, make_agent
+from armrl.learn.tiles import CMACConfig
+from armrl.model.scene import data_path, load_scene
+from armrl.train import fused as fastloop
+from armrl.train.trainer import EXPERIMENTS, Trainer, evaluate, preset
 
 
 @pytest.fixture(scope="module")
@@ -225,7 +225,7 @@ def test_q_value_kernel_is_numpys_formula(dtype, joints):
 def test_start_screening_equals_the_reference_checks(scene_name):
     """The planar screening of start states answers as coal and Pinocchio do, also next
     to contact and to the distance limit, where it defers to them."""
-    from armrl.sim import BatchSim, _start_ok, _start_ok_reference
+    from armrl.sim.batch import BatchSim, _start_ok, _start_ok_reference
 
     scene = load_scene(data_path("scenes", f"{scene_name}.toml"))
     sim = BatchSim(scene, 1)

@@ -1,4 +1,4 @@
-"""Tests of :mod:`armrl.fastsim`, the compiled planar backend, against Pinocchio and coal.
+"""Tests of :mod:`armrl.sim.planar`, the compiled planar backend, against Pinocchio and coal.
 
 What is cross-checked
 ---------------------
@@ -34,12 +34,21 @@ import pytest
 
 import armrl
 from armrl.cli import main
-from armrl.collision import CollisionChecker, Obstacle
 from armrl.config import read_toml
 from armrl.errors import PlanarModelError
-from armrl.fastsim import PlanarChecker, PlanarModel, PlanarStepper
-from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
-from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT, BatchSim, sample_starts
+from armrl.model.collision import CollisionChecker, Obstacle
+from armrl.model.scene import DEFAULT_SCENE, data_path, scene_from_table
+from armrl.sim.batch import (
+    BLOWUP,
+    COLLISION,
+    GOAL,
+    JOINT_LIMIT,
+    NONE,
+    TIMEOUT,
+    BatchSim,
+    sample_starts,
+)
+from armrl.sim.planar import PlanarChecker, PlanarModel, PlanarStepper
 
 from chains import HALF_PI, chain_urdf, exact_distances, random_obstacles
 

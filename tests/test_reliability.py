@@ -29,7 +29,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from armrl import ArmEnv, SceneError, URDFError
-from armrl.checkpoint import (
+from armrl.cli import main
+from armrl.config import read_toml
+from armrl.model.scene import DEFAULT_SCENE, data_path, scene_from_table
+from armrl.train.checkpoint import (
     FORMAT_VERSION,
     NAME,
     CheckpointError,
@@ -37,11 +40,8 @@ from armrl.checkpoint import (
     restore_checkpoint,
     write_checkpoint,
 )
-from armrl.cli import main
-from armrl.config import read_toml
-from armrl.experiment import Trainer, preset
-from armrl.runs import read_config, train_run, write_config, write_summary
-from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
+from armrl.train.runs import read_config, train_run, write_config, write_summary
+from armrl.train.trainer import Trainer, preset
 
 ARGS = ["q-tor", "--cycles", "6", "--trials", "400", "--seeds", "2", "--seed", "11"]
 

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from armrl.cli import main
-from armrl.experiment import Trainer, preset
-from armrl.report import TABLE2_COLUMNS, ik_solutions, peaks, value_surface
-from armrl.runs import read_config
+from armrl.tools.report import TABLE2_COLUMNS, ik_solutions, peaks, value_surface
+from armrl.train.runs import read_config
+from armrl.train.trainer import Trainer, preset
 
 
 def test_peaks_finds_separate_hills_not_ridges():

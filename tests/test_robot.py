@@ -1,4 +1,4 @@
-"""Tests of :mod:`armrl.robot`: loading planar arms and their kinematics and dynamics.
+"""Tests of :mod:`armrl.model.arm`: loading planar arms and their kinematics and dynamics.
 
 What is cross-checked
 ---------------------
@@ -169,7 +169,7 @@ def test_two_link_loads_as_written(two_link: Arm) -> None:
 
 
 def test_packaged_copy_is_the_same_arm() -> None:
-    from armrl.scene import data_path
+    from armrl.model.scene import data_path
 
     assert data_path("urdf", "two_link.urdf").read_text() == TWO_TEXT
 

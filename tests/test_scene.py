@@ -20,13 +20,13 @@ import tomli_w
 
 import armrl
 from armrl.config import read_toml
-from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
-from armrl.sim import BatchSim, sample_starts
+from armrl.model.scene import DEFAULT_SCENE, data_path, scene_from_table
+from armrl.sim.batch import BatchSim, sample_starts
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from design_scene import straight_path_collides  # noqa: E402
 
-from armrl.report import ik_solutions as ik_two_link  # noqa: E402
+from armrl.tools.report import ik_solutions as ik_two_link  # noqa: E402
 
 URDF = data_path("urdf", "two_link.urdf")
 

@@ -1,7 +1,7 @@
-"""Tests of the batched simulator (:mod:`armrl.sim`) and the Gymnasium environment.
+"""Tests of the batched simulator (:mod:`armrl.sim.batch`) and the Gymnasium environment.
 
 The reinforcement schedule of the paper's section 3 is checked rule by rule on
-constructed states, placed with :meth:`armrl.sim.BatchSim.set_state`: the
+constructed states, placed with :meth:`armrl.sim.batch.BatchSim.set_state`: the
 destination (``0.5 + 0.5 exp(-sum |dtheta|)``, judged on the state at the end of
 the control step), collisions with obstacles and joint limits
 (``-0.025 |dtheta_i|`` of the joint involved, floored at ``-0.30``), excessive
@@ -26,8 +26,8 @@ from gymnasium.utils.env_checker import check_env
 
 import armrl
 from armrl.config import read_toml
-from armrl.scene import DEFAULT_SCENE, data_path, scene_from_table
-from armrl.sim import (
+from armrl.model.scene import DEFAULT_SCENE, data_path, scene_from_table
+from armrl.sim.batch import (
     BLOWUP,
     COLLISION,
     EVENT_NAMES,

@@ -1,4 +1,4 @@
-"""Tests of ``armrl sweep`` (:mod:`armrl.sweep`).
+"""Tests of ``armrl sweep`` (:mod:`armrl.tools.sweep`).
 
 * A real local Ray instance (2 CPUs) runs a tiny sweep; its ``sweep.csv`` and every
   point's ``metrics.csv`` and ``agents.npz`` are byte for byte those of the ``local``
@@ -42,9 +42,9 @@ import pytest
 
 from armrl.cli import main
 from armrl.errors import ConfigError
-from armrl.experiment import config_from_table
-from armrl.runs import train_run, write_config
-from armrl.sweep import load_sweep, parse_sweep, run_sweep, seed_results
+from armrl.tools.sweep import load_sweep, parse_sweep, run_sweep, seed_results
+from armrl.train.runs import train_run, write_config
+from armrl.train.trainer import config_from_table
 
 TINY = """
 experiment = "ahc-pos"

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from armrl.cli import main
-from armrl.experiment import Trainer, evaluate, preset
-from armrl.runs import load_run
-from armrl.scene import load_scene
+from armrl.model.scene import load_scene
+from armrl.train.runs import load_run
+from armrl.train.trainer import Trainer, evaluate, preset
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "three_link.toml"
 

@@ -14,7 +14,7 @@
   control mode than the experiment's) and a missing or invalid ``--config`` file;
   ``armrl evaluate`` runs a saved run.
 * Training through dynamics blow-ups (a low speed bound) keeps the weights finite.
-* A saved agent reloads with :func:`armrl.runs.load_run` and acts exactly as the
+* A saved agent reloads with :func:`armrl.train.runs.load_run` and acts exactly as the
   one that was saved, greedy and exploring.
 * The presets are Table 1 of the paper.
 """
@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from armrl.agents import Q_POS_ACTIONS, make_agent
-from armrl.checkpoint import check_finite
 from armrl.cli import main
-from armrl.experiment import EXPERIMENTS, METRIC_COLUMNS, Trainer, evaluate, preset
-from armrl.runs import load_run, read_metrics, write_agents, write_config, write_metrics
-from armrl.scene import DEFAULT_SCENE, data_path, load_scene
+from armrl.learn.agents import Q_POS_ACTIONS, make_agent
+from armrl.model.scene import DEFAULT_SCENE, data_path, load_scene
+from armrl.train.checkpoint import check_finite
+from armrl.train.runs import load_run, read_metrics, write_agents, write_config, write_metrics
+from armrl.train.trainer import EXPERIMENTS, METRIC_COLUMNS, Trainer, evaluate, preset
 
 PAPER_COLUMNS = [
     "experiment",

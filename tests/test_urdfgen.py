@@ -1,4 +1,4 @@
-"""``armrl urdf make`` and :mod:`armrl.urdfgen`: generated URDFs load, at full precision.
+"""``armrl urdf make`` and :mod:`armrl.model.urdfgen`: generated URDFs load, at full precision.
 
 The generated arm is checked against Pinocchio's own reading of the file (masses,
 centres of mass, inertias about the centre of mass), against the closed-form
@@ -13,7 +13,7 @@ import yourdfpy
 
 from armrl import load_arm
 from armrl.cli import main
-from armrl.urdfgen import planar_arm, write_planar_arm
+from armrl.model.urdfgen import planar_arm, write_planar_arm
 
 
 @pytest.mark.parametrize("links", [1, 2, 3, 5])

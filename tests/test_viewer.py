@@ -1,4 +1,4 @@
-"""Tests of the meshcat viewer: :mod:`armrl.viewer`, ``armrl train --view`` and ``armrl view``.
+"""Tests of the meshcat viewer: :mod:`armrl.viz.viewer`, ``armrl train --view`` and ``armrl view``.
 
 * In a real browser (Debian's headless ``chromium`` driven by ``playwright``;
   these tests skip only where chromium is absent): the live page and the static
@@ -39,13 +39,13 @@ from urllib.parse import urlparse
 import numpy as np
 import pytest
 
-import armrl.viewer as viewer_module
+import armrl.viz.viewer as viewer_module
 from armrl.cli import main
-from armrl.experiment import Trainer, preset
-from armrl.scene import load_scene, scene_from_table
-from armrl.sim import BatchSim
-from armrl.urdfgen import write_planar_arm
-from armrl.viewer import TrainingView, Trial, Viewer, ViewerError
+from armrl.model.scene import load_scene, scene_from_table
+from armrl.model.urdfgen import write_planar_arm
+from armrl.sim.batch import BatchSim
+from armrl.train.trainer import Trainer, preset
+from armrl.viz.viewer import TrainingView, Trial, Viewer, ViewerError
 
 CHROMIUM = shutil.which("chromium") or (
     "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
@@ -116,7 +116,7 @@ def server_pids(parent: int) -> list[int]:
             args = (entry / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"armrl.viewer" not in args or b"--serve" not in args or b"--parent" not in args:
+        if b"armrl.viz.viewer" not in args or b"--serve" not in args or b"--parent" not in args:
             continue
         if args[args.index(b"--parent") + 1] == str(parent).encode():
             out.append(int(entry.name))
@@ -695,9 +695,9 @@ def test_live_frames_are_what_meshcat_would_send(tmp_path):
 
 
 def test_replay_records_greedy_trials(run_dir):
-    from armrl.runs import load_run
-    from armrl.sim import EVENT_NAMES
-    from armrl.viewer import record_trials
+    from armrl.sim.batch import EVENT_NAMES
+    from armrl.train.runs import load_run
+    from armrl.viz.viewer import record_trials
 
     config, scene, agent = load_run(run_dir)
     rng = agent.rng.copy()

@@ -16,9 +16,9 @@ import heapq
 
 import numpy as np
 
-from armrl.report import ik_solutions
-from armrl.scene import load_scene
-from armrl.sim import BatchSim, sample_starts
+from armrl.model.scene import load_scene
+from armrl.sim.batch import BatchSim, sample_starts
+from armrl.tools.report import ik_solutions
 
 
 def straight_path_collides(sim, q0: np.ndarray, q1: np.ndarray, samples: int = 60) -> np.ndarray:

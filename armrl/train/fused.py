@@ -1,13 +1,13 @@
 """The training and evaluation loops compiled whole: the fast path of
-:meth:`armrl.experiment.Trainer.run_cycle` and :func:`armrl.experiment.evaluate`.
+:meth:`armrl.train.trainer.Trainer.run_cycle` and :func:`armrl.train.trainer.evaluate`.
 
-The loop of :func:`armrl.experiment.step_loop` makes, per control step, a dozen
+The loop of :func:`armrl.train.trainer.step_loop` makes, per control step, a dozen
 calls from Python (observation, act, step, learn, tally, restarts), each a numba
 kernel or a numpy operation whose call overhead (1-20 microseconds) exceeds the
 work it does for a few lanes.  Here one kernel call runs every lane for many
 control steps.  Each step is the same sequence on the same arrays with the same
-per-lane kernels (:func:`armrl.agents.ahc_act_lane`, :func:`armrl.cmac.tile_lane`,
-:func:`armrl.fastsim.step_lanes`, ...), so the results are bit for bit those of the
+per-lane kernels (:func:`armrl.learn.agents.ahc_act_lane`, :func:`armrl.learn.tiles.tile_lane`,
+:func:`armrl.sim.planar.step_lanes`, ...), so the results are bit for bit those of the
 Python loop (``tests/test_fastloop.py``):
 
 1. every active lane observes, codes its state and acts;
@@ -34,7 +34,7 @@ shows it.  Calls fewer than :data:`LANE_MAJOR_STEPS` steps apart (a live view th
 records step by step) run the lanes in lockstep instead, which saves the per-lane
 set-up; without a callback the budget is unlimited.  A lane also stops when it has
 done its trials, or when it needs a new start and has used up its block of starts:
-those are drawn by numpy generators, so :meth:`armrl.sim.StartSampler.reset` refills
+those are drawn by numpy generators, so :meth:`armrl.sim.batch.StartSampler.reset` refills
 the block (once per 64 trials of a lane) and :func:`run_lanes` calls the kernel again.
 """
 
@@ -47,9 +47,9 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from armrl import agents, cmac, fastsim
-from armrl import sim as _sim
-from armrl.agents import (
+from armrl.learn import agents
+from armrl.learn import tiles as cmac
+from armrl.learn.agents import (
     AHCAgent,
     QAgent,
     ahc_act_lane,
@@ -59,11 +59,13 @@ from armrl.agents import (
     q_learn_lane,
     q_value_lane,
 )
-from armrl.cmac import tile_lane
-from armrl.fastsim import check_actions, step_lanes, step_outputs, workspace
-from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
+from armrl.learn.tiles import tile_lane
+from armrl.sim import batch as _sim
+from armrl.sim import planar as fastsim
+from armrl.sim.batch import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
+from armrl.sim.planar import check_actions, step_lanes, step_outputs, workspace
 
-# counts[:, k] of a cycle, as armrl.experiment.tally keeps them
+# counts[:, k] of a cycle, as armrl.train.trainer.tally keeps them
 STEPS, SUCCESSES, COLLISIONS, JOINT_LIMITS, TIMEOUTS, BLOWUPS, COLLISION_REWARD = range(7)
 # between on_step calls this many control steps apart or more, the lanes run one after
 # the other (lane-major); closer calls (a live view's, step by step) run them in lockstep
@@ -101,7 +103,7 @@ def _start_group(running, active, pending, left, first, last):  # pragma: no cov
 
 @nb.njit(cache=True, inline="always")
 def _group_views(q, dq, steps, action, running, out, first, last):  # pragma: no cover
-    """Views of lanes ``first..last - 1`` of the arrays :func:`armrl.fastsim.step_lanes`
+    """Views of lanes ``first..last - 1`` of the arrays :func:`armrl.sim.planar.step_lanes`
     loops over, so that it scans only those lanes."""
     views = (q[first:last], dq[first:last], steps[first:last], action[first:last])
     outs = (out[0][first:last], out[1][first:last], out[2][first:last],
@@ -121,7 +123,7 @@ def _to_go(active, left):  # pragma: no cover
 
 @nb.njit(cache=True, inline="always")
 def _observe(q, dq, b, x):  # pragma: no cover
-    """``x[b] = [q_1, dq_1, q_2, dq_2, ...]``: :meth:`armrl.sim.BatchSim.observation`."""
+    """``x[b] = [q_1, dq_1, q_2, dq_2, ...]``: :meth:`armrl.sim.batch.BatchSim.observation`."""
     for j in range(q.shape[1]):
         x[b, 2 * j] = q[b, j]
         x[b, 2 * j + 1] = dq[b, j]
@@ -160,12 +162,12 @@ def ahc_steps(
 ):  # pragma: no cover
     """Control steps of every active lane with AHC learners, each for at most ``left[b]``:
     the actor's Gaussian actions, the TD error (Eq. 1) and the critic's and actor's
-    updates with eligibilities (Eq. 2-4), by :func:`armrl.agents.ahc_act_lane` and
-    :func:`armrl.agents.ahc_learn_lane`; the simulator's step with Eq. 7 for position
-    control (:func:`armrl.fastsim.step_lanes`).
+    updates with eligibilities (Eq. 2-4), by :func:`armrl.learn.agents.ahc_act_lane` and
+    :func:`armrl.learn.agents.ahc_learn_lane`; the simulator's step with Eq. 7 for position
+    control (:func:`armrl.sim.planar.step_lanes`).
 
-    ``sim`` is :meth:`armrl.sim.BatchSim.kernel_args`, ``coder``
-    :meth:`armrl.cmac.TileCoder.kernel_args`, ``agent`` :meth:`AHCAgent.kernel_args` and
+    ``sim`` is :meth:`armrl.sim.batch.BatchSim.kernel_args`, ``coder``
+    :meth:`armrl.learn.tiles.TileCoder.kernel_args`, ``agent`` :meth:`AHCAgent.kernel_args` and
     ``loop`` ``(active, pending, trials, counts, v_start, target, starts, pos, end_q)`` (see
     :func:`run_lanes`) and ``scratch`` :func:`_scratch`.  ``learn``: train (else only
     act, with ``greedy`` actions if asked).  ``left`` ``(B,)``: the steps each lane has
@@ -239,8 +241,8 @@ def ahc_steps(
 @nb.njit(cache=True, _nrt=False)
 def q_steps(sim, coder, agent, loop, scratch, learn, greedy, lane_major, left):  # pragma: no cover
     """:func:`ahc_steps` for Q learners: Boltzmann actions (Eq. 6) and the Q-learning
-    update (Eq. 5) with its queue of eligibilities, by :func:`armrl.agents.q_act_lane`
-    and :func:`armrl.agents.q_learn_lane`; ``agent`` is :meth:`QAgent.kernel_args`."""
+    update (Eq. 5) with its queue of eligibilities, by :func:`armrl.learn.agents.q_act_lane`
+    and :func:`armrl.learn.agents.q_learn_lane`; ``agent`` is :meth:`QAgent.kernel_args`."""
     q, dq, steps, bound, par, body, limits, cyl, obs = sim
     w, idx, idx_next, choice, qsel, rng, actions, q_idx, q_act_, q_len = agent[:10]
     temperature, beta, gamma, lam, nf = agent[10:]
@@ -320,8 +322,8 @@ def _drop_stale_cache() -> None:
     """Delete this module's numba cache if the modules its kernels inline have changed.
 
     numba keys a cached function on its own source file only, but the kernels here are
-    compiled with code inlined from :mod:`armrl.agents`, :mod:`armrl.cmac`,
-    :mod:`armrl.fastsim` and :mod:`armrl.sim`: after an edit there, the cache would
+    compiled with code inlined from :mod:`armrl.learn.agents`, :mod:`armrl.learn.tiles`,
+    :mod:`armrl.sim.planar` and :mod:`armrl.sim.batch`: after an edit there, the cache would
     silently run the old code.  A digest of those files is kept beside the cache.
     """
     try:
@@ -345,7 +347,7 @@ _drop_stale_cache()
 
 def supported(sim: BatchSim, agent) -> bool:
     """Whether :func:`run_lanes` can run this simulator and agent (the numba backend and
-    armrl's own learners); otherwise use :func:`armrl.experiment.step_loop`."""
+    armrl's own learners); otherwise use :func:`armrl.train.trainer.step_loop`."""
     return sim._fast is not None and type(agent) in (AHCAgent, QAgent)
 
 
@@ -365,7 +367,7 @@ def run_lanes(
     """Run the active lanes until each has ended ``target`` trials, in place.
 
     The lanes must stand at their trials' starts.  Exactly what
-    :func:`armrl.experiment.step_loop` does with the same arguments, and ``on_step``
+    :func:`armrl.train.trainer.step_loop` does with the same arguments, and ``on_step``
     sees what it sees (see the module docstring), in one kernel call per block of
     starts or, with ``on_step``, per ``every`` steps.
 

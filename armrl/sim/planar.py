@@ -1,9 +1,9 @@
-"""Compiled planar-chain kernels: the ``numba`` backend of :class:`armrl.sim.BatchSim`.
+"""Compiled planar-chain kernels: the ``numba`` backend of :class:`armrl.sim.batch.BatchSim`.
 
 Why a planar model is exact
 ---------------------------
 Every joint axis of an armrl arm is parallel to the world z axis (checked by
-:class:`armrl.robot.Arm`).  Write ``R_k(q)`` for the world rotation of joint
+:class:`armrl.model.arm.Arm`).  Write ``R_k(q)`` for the world rotation of joint
 ``k``'s frame and ``s_k = +-1`` for the sign of its world axis along z (``-1``
 for an axis ``0 0 -1``, or for ``0 0 1`` in an arm flipped by pi about x).  A
 rotation about a world-z axis leaves world z fixed, so by induction along the
@@ -56,7 +56,7 @@ against ``pin.aba`` to 1e-10 relative on the packaged arm and on generated
 Collisions
 ----------
 A link cylinder lies in the plane and obstacles are z-extruded prisms (see
-:mod:`armrl.collision`), so a pair's signed distance is the planar one between
+:mod:`armrl.model.collision`), so a pair's signed distance is the planar one between
 the cylinder's rectangular footprint (axis segment widened by the radius) and
 the obstacle's outline: for a circle, the signed distance of its centre to the
 rectangle less its radius; for a box, minus the smallest overlap of the
@@ -68,15 +68,15 @@ against coal's ``distances`` and ``any_collision``.
 The control step
 ----------------
 :func:`control_step` runs a whole control step of a batch, lane by lane, with
-exactly the semantics of :meth:`armrl.sim.BatchSim.step` on the Pinocchio path
+exactly the semantics of :meth:`armrl.sim.batch.BatchSim.step` on the Pinocchio path
 (actions checked for NaN and clipped to the actuator bounds, substeps of
 semi-implicit Euler, the PD law evaluated every substep in position mode, torques
 clipped to the effort limits, then at every substep the blow-up, joint-limit and
 obstacle checks in that order, lanes frozen at the event, the goal checked at the
-end, timeout, and the reward of :func:`armrl.sim.reward`).  The first touching
-pair is the first in the order of :attr:`armrl.collision.CollisionChecker.pairs`
+end, timeout, and the reward of :func:`armrl.sim.batch.reward`).  The first touching
+pair is the first in the order of :attr:`armrl.model.collision.CollisionChecker.pairs`
 (cylinders x obstacles).  Its body is :func:`step_lanes`, which the compiled
-training loop of :mod:`armrl.fastloop` inlines as well; both are compiled
+training loop of :mod:`armrl.train.fused` inlines as well; both are compiled
 without numba's reference counting (``_nrt=False``), whose atomic operations on
 the arrays passed between the inlined helpers otherwise took about a third of
 the time, and take their scratch arrays (:func:`workspace`) from the caller.
@@ -90,10 +90,10 @@ import numba as nb
 import numpy as np
 import pinocchio as pin
 
-from armrl.collision import OBSTACLE_HEIGHT, Obstacle
 from armrl.errors import PlanarModelError
-from armrl.robot import Arm
-from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT
+from armrl.model.arm import Arm
+from armrl.model.collision import OBSTACLE_HEIGHT, Obstacle
+from armrl.sim.batch import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT
 
 # -- packed layouts (columns) ---------------------------------------------------------------------
 # body (n, 8): joint offset in the parent's planar frame, placement angle, axis sign, mass,
@@ -160,7 +160,7 @@ class PlanarModel:
 
     @classmethod
     def from_arm(cls, arm: Arm) -> PlanarModel:
-        """Extract the planar model of an :class:`~armrl.robot.Arm` from its Pinocchio model.
+        """Extract the planar model of an :class:`~armrl.model.arm.Arm` from its Pinocchio model.
 
         Raises
         ------
@@ -311,7 +311,7 @@ def pack_obstacles(obstacles: tuple[Obstacle, ...]) -> np.ndarray:
 
 
 class PlanarChecker:
-    """The planar counterpart of :class:`armrl.collision.CollisionChecker`.
+    """The planar counterpart of :class:`armrl.model.collision.CollisionChecker`.
 
     Parameters
     ----------
@@ -362,7 +362,7 @@ class PlanarChecker:
 
 
 class PlanarStepper:
-    """The ``numba`` backend of :class:`armrl.sim.BatchSim`: one kernel call per control step.
+    """The ``numba`` backend of :class:`armrl.sim.batch.BatchSim`: one kernel call per control step.
 
     Parameters
     ----------
@@ -790,11 +790,11 @@ def step_lanes(
     """One control step of the lanes where ``active`` is true (every lane if it is None), in
     place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``; the other lanes are left alone.
 
-    Exactly :meth:`armrl.sim.BatchSim.step` (see the module docstring): in position
+    Exactly :meth:`armrl.sim.batch.BatchSim.step` (see the module docstring): in position
     mode the target ``theta + action`` is held over the control period and the PD law
     of Eq. 7, ``tau = k1 (target - theta) - k2 dtheta`` (at the first substep
     ``k1 action - k2 dtheta``), clipped to the effort, is applied at every substep;
-    the reward is section 3's schedule (:func:`armrl.sim.reward`).  ``action``
+    the reward is section 3's schedule (:func:`armrl.sim.batch.reward`).  ``action``
     ``(B, n)`` must be finite (:func:`check_actions`); it is clipped to ``[-bound, bound]``
     in place.  ``ws`` is :func:`workspace` and ``out`` is :func:`step_outputs`, whose
     entries of the active lanes are written.
@@ -907,7 +907,7 @@ def control_step(
 ):  # pragma: no cover
     """One control step of a batch, in place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``.
 
-    Exactly :meth:`armrl.sim.BatchSim.step` (see the module docstring).  ``action``
+    Exactly :meth:`armrl.sim.batch.BatchSim.step` (see the module docstring).  ``action``
     ``(B, n)`` is clipped to ``[-bound, bound]`` in place; if any lane's action holds
     NaN or infinity, ``ValueError`` is raised before any lane moves.  ``ws`` is
     :func:`workspace`; the results go to ``out`` (:func:`step_outputs`).

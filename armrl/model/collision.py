@@ -37,7 +37,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from armrl.robot import Arm
+from armrl.model.arm import Arm
 
 OBSTACLE_HEIGHT = 2.0
 

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from armrl.agents import select_lanes
-from armrl.experiment import EXPERIMENTS, Trainer, evaluate, preset
-from armrl.report import (
+from armrl.learn.agents import select_lanes
+from armrl.model.scene import load_scene
+from armrl.tools.report import (
     fig2_trajectories,
     fig3_learning,
     fig4_value_surface,
@@ -38,8 +38,8 @@ from armrl.report import (
     value_surface,
     write_table2,
 )
-from armrl.runs import write_agents, write_config, write_metrics, write_summary
-from armrl.scene import load_scene
+from armrl.train.runs import write_agents, write_config, write_metrics, write_summary
+from armrl.train.trainer import EXPERIMENTS, Trainer, evaluate, preset
 
 
 @dataclass(frozen=True)

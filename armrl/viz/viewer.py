@@ -1,13 +1,13 @@
 """Browser views of the arm with meshcat: live training, replays and static HTML pages.
 
-:class:`Viewer` starts its own meshcat server and draws a :class:`~armrl.scene.Scene`:
+:class:`Viewer` starts its own meshcat server and draws a :class:`~armrl.model.scene.Scene`:
 the arm from the URDF's visual geometry (Pinocchio's
 :class:`pinocchio.visualize.MeshcatVisualizer`, so any planar arm of any number of
 links), the obstacles as cylinders and boxes, the destination as a sphere of the
 goal tolerance's radius and the end effector's trail as line segments.
 
-:class:`TrainingView` streams one lane of a :class:`~armrl.experiment.Trainer`
-through the ``on_step`` callback of :meth:`~armrl.experiment.Trainer.run_cycle`
+:class:`TrainingView` streams one lane of a :class:`~armrl.train.trainer.Trainer`
+through the ``on_step`` callback of :meth:`~armrl.train.trainer.Trainer.run_cycle`
 (``armrl train --view``): when a frame is due it records one whole trial step by
 step and draws it.  Its callback answers how many control steps it wants to skip
 before the next call (1 while recording); a training loop that honours the answer
@@ -36,7 +36,7 @@ as measured here,
 forever without a browser) are not used.  Every request to the server has a
 timeout, so a dead or stuck server raises :class:`ViewerError` instead of blocking.
 
-The server runs as ``python -m armrl.viewer --serve``.
+The server runs as ``python -m armrl.viz.viewer --serve``.
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def _url_host(host: str) -> str:
 
 def _serve(argv: Sequence[str] | None = None) -> None:
     """Run a meshcat server (the child process of :class:`Viewer`)."""
-    parser = argparse.ArgumentParser(prog="python -m armrl.viewer --serve")
+    parser = argparse.ArgumentParser(prog="python -m armrl.viz.viewer --serve")
     parser.add_argument("--serve", action="store_true")
     parser.add_argument("--host", default=DEFAULT_HOST)
     parser.add_argument("--port", type=int, default=None)
@@ -143,12 +143,12 @@ class _Server:
     """A meshcat server subprocess with its two URLs; :meth:`stop` ends it."""
 
     def __init__(self, host: str, port: int | None, timeout: float = START_TIMEOUT) -> None:
-        cmd = [sys.executable, "-u", "-m", "armrl.viewer", "--serve", "--host", host]
+        cmd = [sys.executable, "-u", "-m", "armrl.viz.viewer", "--serve", "--host", host]
         if port is not None:
             cmd += ["--port", str(int(port))]
         cmd += ["--parent", str(os.getpid())]
         env = dict(os.environ)
-        root = str(Path(__file__).resolve().parent.parent)
+        root = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         self._log = tempfile.TemporaryFile()
         self.proc = subprocess.Popen(
@@ -357,12 +357,12 @@ class _FrameEncoder:
         import umsgpack
         from meshcat.commands import SetObject
 
-        from armrl.fastsim import PlanarModel, frames_batch
+        from armrl.sim.planar import PlanarModel, frames_batch
 
         arm = viewer.arm
         self.arm, self.z, self.pin = arm, arm.plane_z, pin
         # the trail's end-effector positions by the compiled planar chain (exact, see
-        # armrl.fastsim): a tenth of the cost of Arm.end_effector on a trial's states
+        # armrl.sim.planar): a tenth of the cost of Arm.end_effector on a trial's states
         planar = PlanarModel.from_arm(arm)
         self._frames_batch, self._bodies = frames_batch, planar.pack_bodies()
         self._tip_joint, self._tip = planar.tip_joint, np.asarray(planar.tip, dtype=float)
@@ -447,7 +447,7 @@ class Viewer:
     Parameters
     ----------
     scene
-        The :class:`~armrl.scene.Scene` to draw.
+        The :class:`~armrl.model.scene.Scene` to draw.
     host
         Address the web server listens on (``127.0.0.1``: this machine only).
         The ZeroMQ command socket always listens on ``127.0.0.1``.
@@ -776,8 +776,8 @@ class TrainingView:
     viewer
         The :class:`Viewer` of the trainer's scene.
     sim
-        The trainer's :class:`~armrl.sim.BatchSim` (its ``q``, ``steps`` and ``end_q``
-        are read in place, as :class:`~armrl.sim.BatchSim` updates them).
+        The trainer's :class:`~armrl.sim.batch.BatchSim` (its ``q``, ``steps`` and ``end_q``
+        are read in place, as :class:`~armrl.sim.batch.BatchSim` updates them).
     lane
         The lane to show.
     fps
@@ -998,7 +998,7 @@ def record_trials(
     Parameters
     ----------
     scene, agent, control
-        As returned by :func:`armrl.runs.load_run` (``config.control``).
+        As returned by :func:`armrl.train.runs.load_run` (``config.control``).
     trials
         Number of trials.
     seed
@@ -1011,7 +1011,7 @@ def record_trials(
     list of Trial
         The joint angles of every trial from its start, and its outcome.
     """
-    from armrl.sim import EVENT_NAMES, BatchSim, StartSampler
+    from armrl.sim.batch import EVENT_NAMES, BatchSim, StartSampler
 
     batch = agent.batch
     if not 0 <= lane < batch:
@@ -1042,4 +1042,4 @@ if __name__ == "__main__":
     if "--serve" in sys.argv[1:]:
         _serve()
     else:
-        sys.exit("usage: python -m armrl.viewer --serve [--host H] [--port P] [--parent PID]")
+        sys.exit("usage: python -m armrl.viz.viewer --serve [--host H] [--port P] [--parent PID]")

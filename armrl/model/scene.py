@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from armrl.collision import CollisionChecker, Obstacle
 from armrl.config import field, from_table, read_toml
 from armrl.errors import ConfigError, SceneError
-from armrl.robot import Arm, load_arm
+from armrl.model.arm import Arm, load_arm
+from armrl.model.collision import CollisionChecker, Obstacle
 
 
 @dataclass(frozen=True)
@@ -129,9 +129,9 @@ class Scene:
     path
         The scene file (``None`` for scenes built in code).
     arm
-        The loaded :class:`~armrl.robot.Arm`.
+        The loaded :class:`~armrl.model.arm.Arm`.
     obstacles
-        The :class:`~armrl.collision.Obstacle` tuple.
+        The :class:`~armrl.model.collision.Obstacle` tuple.
     goal
         Destination ``(2,)``.
     """
@@ -172,7 +172,7 @@ class Scene:
                 raise SceneError(f"{where}: obstacles[{k}] ('{o.name}') covers the arm's base")
 
     def checker(self, threads: int = 1) -> CollisionChecker:
-        """A new :class:`~armrl.collision.CollisionChecker` for this scene."""
+        """A new :class:`~armrl.model.collision.CollisionChecker` for this scene."""
         return CollisionChecker(self.arm, self.obstacles, threads=threads)
 
     @property

@@ -4,19 +4,19 @@ What is compared
 ----------------
 1. **Accelerations.**  On every state the armrl trajectories below visit (at the
    start of each control step, with the torque armrl applies there), Pinocchio's
-   ABA (:meth:`armrl.robot.Arm.forward_dynamics`) against PyBullet's
+   ABA (:meth:`armrl.model.arm.Arm.forward_dynamics`) against PyBullet's
    ``ddq = M(q)^-1 (tau - h(q, dq))``, with ``M`` from ``p.calculateMassMatrix`` and
    the bias ``h`` from ``p.calculateInverseDynamics`` at zero acceleration.  The
    figure is ``max |ddq_pin - ddq_pb| / max(max |ddq_pb|, 1 rad/s^2)`` over the states.
 2. **Trajectories.**  ``K`` random states (angles uniform within the joint limits,
    velocities uniform in +-2 rad/s) are run for ``T`` seconds through
-   :class:`armrl.sim.BatchSim` (``B = K`` lanes, default backend) and through
+   :class:`armrl.sim.batch.BatchSim` (``B = K`` lanes, default backend) and through
    ``p.stepSimulation`` with ``setTimeStep(dt)``, twice: in torque mode with the
    same random torques (piecewise constant per control period, a few rad/s^2 of
    acceleration, within the effort limits), and in position mode with the same
    random set-point changes, for which the PD law of Eq. 7 is evaluated from
    PyBullet's own state at every substep, ``tau = clip(k1 (q_t + dtheta - q) - k2 dq,
-   +-effort)``, exactly as :mod:`armrl.sim` does.  Both integrate semi-implicit
+   +-effort)``, exactly as :mod:`armrl.sim.batch` does.  Both integrate semi-implicit
    Euler (velocity first, then position with the new velocity), so the two
    trajectories agree to rounding; the figure is the largest ``|q|`` (rad) and
    ``|dq|`` (rad/s) difference up to a few checkpoints (0.1 s, 0.5 s, 1 s and
@@ -33,13 +33,13 @@ What is compared
    A lane that still ends early (a blow-up past ``sim.max_speed``) is compared
    up to its last valid control step and counted.
 3. **Collisions.**  For random configurations within the limits, armrl's coal
-   checks (:meth:`~armrl.collision.CollisionChecker.any_collision` and
-   :meth:`~armrl.collision.CollisionChecker.distances`) against PyBullet's
+   checks (:meth:`~armrl.model.collision.CollisionChecker.any_collision` and
+   :meth:`~armrl.model.collision.CollisionChecker.distances`) against PyBullet's
    ``p.getClosestPoints`` between each link of the arm and obstacle bodies made
    with ``p.createCollisionShape(GEOM_CYLINDER | GEOM_BOX)`` and
    ``p.createMultiBody`` at the obstacles' poses, z-extruded to
-   :data:`armrl.collision.OBSTACLE_HEIGHT` about the arm's plane as
-   :meth:`armrl.collision.Obstacle.geometry` does.  Configurations whose nearest
+   :data:`armrl.model.collision.OBSTACLE_HEIGHT` about the arm's plane as
+   :meth:`armrl.model.collision.Obstacle.geometry` does.  Configurations whose nearest
    distance is within ``band`` (1 mm) of contact in either checker are skipped;
    the others must agree on contact.  The largest distance difference between
    separated pairs is reported as well: PyBullet rounds box edges and cylinder rims
@@ -98,10 +98,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from armrl.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
-from armrl.robot import Arm, load_arm
-from armrl.scene import Scene, load_scene, scene_from_table
-from armrl.sim import BLOWUP, COLLISION, JOINT_LIMIT, BatchSim
+from armrl.model.arm import Arm, load_arm
+from armrl.model.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
+from armrl.model.scene import Scene, load_scene, scene_from_table
+from armrl.sim.batch import BLOWUP, COLLISION, JOINT_LIMIT, BatchSim
 
 WIDE_LIMIT = 1000.0  # rad: joint limits of the dynamics copy
 START_SPEED = 2.0  # rad/s: random start velocities are uniform in +-START_SPEED
@@ -694,7 +694,7 @@ def run_crosscheck(
     Parameters
     ----------
     scene
-        A :class:`~armrl.scene.Scene` or a scene file.  Without it, the scene of
+        A :class:`~armrl.model.scene.Scene` or a scene file.  Without it, the scene of
         ``urdf`` alone (:func:`scene_for_urdf`), or the packaged default scene.
     urdf
         With ``scene``: use this URDF instead of the scene's.

@@ -16,8 +16,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
-from armrl.scene import Scene  # noqa: E402
-from armrl.sim import GOAL, BatchSim, sample_starts  # noqa: E402
+from armrl.model.scene import Scene  # noqa: E402
+from armrl.sim.batch import GOAL, BatchSim, sample_starts  # noqa: E402
 
 PAPER_TABLE2 = {  # final successes per 5000 trials, final average steps per trial
     "ahc-pos": (4720, 17.99),
@@ -164,7 +164,7 @@ def rollouts(
     """Greedy trajectories from ``starts``: per start the angles ``(steps + 1, n)``, and the
     event codes ``(K,)`` that ended them.
 
-    ``agent`` must have one lane per start (see :func:`armrl.agents.select_lanes`).
+    ``agent`` must have one lane per start (see :func:`armrl.learn.agents.select_lanes`).
     """
     sim = BatchSim(scene, len(starts), control)
     sim.set_state(np.arange(len(starts)), starts)

@@ -62,7 +62,7 @@ import numpy as np
 
 from armrl.config import read_toml, to_table
 from armrl.errors import ConfigError
-from armrl.experiment import EXPERIMENTS, TrainConfig, config_from_table
+from armrl.train.trainer import EXPERIMENTS, TrainConfig, config_from_table
 
 FORMAT_VERSION = 1
 TOP_KEYS = (
@@ -281,7 +281,7 @@ def parse_sweep(table: dict, path: Path | str = "sweep.toml") -> Sweep:
     ------
     ConfigError
         Naming the key: unknown keys, bad values, grid or random values that do not
-        make a valid :class:`~armrl.experiment.TrainConfig`.
+        make a valid :class:`~armrl.train.trainer.TrainConfig`.
     """
     path = Path(path)
     base_dir = path.resolve().parent
@@ -432,7 +432,7 @@ def seed_results(rows: list[dict], metric: str, trials: int) -> dict[int, dict[s
 
 def _finished(run: Path, config: TrainConfig) -> bool:
     """Whether ``run`` holds a complete run of ``config`` (summary and every metric row)."""
-    from armrl.runs import read_metrics
+    from armrl.train.runs import read_metrics
 
     try:
         summary = json.loads((run / "summary.json").read_text())
@@ -460,7 +460,7 @@ def _say(line: str) -> None:
 
 def _local_point(run: str, table: dict, pid: str) -> float:
     """Train one point to completion in ``run`` (resuming its checkpoint); its wall time."""
-    from armrl.runs import train_run
+    from armrl.train.runs import train_run
 
     config = config_from_table(table)
     started = time.perf_counter()
@@ -496,7 +496,7 @@ def _ray_cycle(table: dict, checkpoint: bytes | None, upto: int, pid: str = "") 
     Returns the run directory's files as bytes, so that the driver needs no file system
     shared with the node, and the new cycle's mean successes.
     """
-    from armrl.runs import train_run
+    from armrl.train.runs import train_run
 
     config = config_from_table(table)
     with tempfile.TemporaryDirectory(prefix="armrl-sweep-") as tmp:
@@ -643,7 +643,7 @@ class _Driver:
         )
 
     def finish(self, point: Point, running: int, skipped: bool = False) -> None:
-        from armrl.runs import read_metrics
+        from armrl.train.runs import read_metrics
 
         state = self.states[point.id]
         state.results = seed_results(
@@ -805,7 +805,7 @@ def _todo(driver: _Driver, running: int) -> list[Point]:
 
 
 def _run_local(driver: _Driver, todo: list[Point], workers: int | None) -> None:
-    from armrl.runs import write_config
+    from armrl.train.runs import write_config
 
     slots = max(1, min(len(todo), workers or os.cpu_count() or 1))
     driver.slots = slots
@@ -860,7 +860,7 @@ def _run_local(driver: _Driver, todo: list[Point], workers: int | None) -> None:
 def _run_ray(driver: _Driver, todo: list[Point], address: str | None, workers: int | None):
     import ray
 
-    from armrl.runs import write_config
+    from armrl.train.runs import write_config
 
     started_here = False
     if not ray.is_initialized():

@@ -3,9 +3,9 @@
 A run directory holds
 
 ``config.toml``
-    The fully resolved :class:`~armrl.experiment.TrainConfig`.
+    The fully resolved :class:`~armrl.train.trainer.TrainConfig`.
 ``metrics.csv``
-    One row per seed per cycle (columns :data:`~armrl.experiment.METRIC_COLUMNS`).
+    One row per seed per cycle (columns :data:`~armrl.train.trainer.METRIC_COLUMNS`).
 ``summary.json``
     Final figures per seed, ``memory_bytes`` per agent, the training wall time (summed
     over the sessions of a resumed run) and steps per second over it.
@@ -13,9 +13,9 @@ A run directory holds
     The learned agents of every lane (weights, eligibility queues, random streams),
     read back with ``allow_pickle=False``.
 ``checkpoint.npz``
-    Everything needed to continue the run exactly (:mod:`armrl.checkpoint`).
+    Everything needed to continue the run exactly (:mod:`armrl.train.checkpoint`).
 
-Every file is written atomically (:func:`armrl.checkpoint.atomic_open`).  After each
+Every file is written atomically (:func:`armrl.train.checkpoint.atomic_open`).  After each
 cycle the checkpoint is written first, then ``metrics.csv`` and ``agents.npz``; the
 checkpoint is the reference, and resuming rewrites the other two from it.
 """
@@ -32,8 +32,12 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from armrl.agents import make_agent
-from armrl.checkpoint import (
+from armrl.config import to_table
+from armrl.errors import ConfigError
+from armrl.learn.agents import make_agent
+from armrl.model.scene import Scene, load_scene
+from armrl.sim.batch import sample_starts
+from armrl.train.checkpoint import (
     NAME,
     CheckpointError,
     atomic_open,
@@ -41,11 +45,7 @@ from armrl.checkpoint import (
     restore_checkpoint,
     write_checkpoint,
 )
-from armrl.config import to_table
-from armrl.errors import ConfigError
-from armrl.experiment import METRIC_COLUMNS, TrainConfig, Trainer, config_from_table
-from armrl.scene import Scene, load_scene
-from armrl.sim import sample_starts
+from armrl.train.trainer import METRIC_COLUMNS, TrainConfig, Trainer, config_from_table
 
 FORMAT_VERSION = 1
 RUN_FILES = ("config.toml", "metrics.csv", "summary.json", "agents.npz", NAME)
@@ -189,7 +189,7 @@ def load_run(run: Path) -> tuple[TrainConfig, Scene, object]:
 
 
 def make_trainer(config: TrainConfig) -> Trainer:
-    """A new :class:`~armrl.experiment.Trainer`, after checking that its scene has valid
+    """A new :class:`~armrl.train.trainer.Trainer`, after checking that its scene has valid
     random starts.
 
     Raises
@@ -209,7 +209,7 @@ def resume_run(out: Path, config: TrainConfig) -> tuple[Trainer, float]:
     wall time up to it; ``config.toml`` is (re)written with ``config``.
 
     With a ``checkpoint.npz`` the run is restored from it
-    (:func:`armrl.checkpoint.restore_checkpoint`, which refuses a checkpoint of another
+    (:func:`armrl.train.checkpoint.restore_checkpoint`, which refuses a checkpoint of another
     configuration), and ``metrics.csv`` and ``agents.npz`` are rewritten from it: a kill
     after a cycle's checkpoint but before those files left them a cycle behind.  Without
     one, the run was stopped before its first cycle ended and starts from cycle 0, exactly
@@ -217,7 +217,7 @@ def resume_run(out: Path, config: TrainConfig) -> tuple[Trainer, float]:
 
     Raises
     ------
-    armrl.checkpoint.CheckpointError
+    armrl.train.checkpoint.CheckpointError
         For an unusable checkpoint, or none beside a ``metrics.csv`` or ``agents.npz``
         (it was lost: those files are never written before it).
     armrl.ConfigError

@@ -33,7 +33,7 @@ import numpy as np
 
 from armrl.config import to_table
 from armrl.errors import ConfigError, TrainingError
-from armrl.experiment import METRIC_COLUMNS, Trainer
+from armrl.train.trainer import METRIC_COLUMNS, Trainer
 
 FORMAT_VERSION = 2  # 2: the configuration table and the wall time are stored
 NAME = "checkpoint.npz"

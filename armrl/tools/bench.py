@@ -2,16 +2,16 @@
 
 What is measured (all in this process, on this machine)
 -------------------------------------------------------
-1. **The simulator alone**: :meth:`armrl.sim.BatchSim.step` of ``B = 1, 32, 256``
+1. **The simulator alone**: :meth:`armrl.sim.batch.BatchSim.step` of ``B = 1, 32, 256``
    arms of the scene, both backends (``numba``, ``pinocchio``), in both control modes:
    torque control with pre-sampled random torques (uniform in +-5 Nm), and position
    control (the PD law of Eq. 7 at every substep) with pre-sampled random position
    changes (uniform in +-``sim.max_position_change``); lanes whose trial ended are put
-   at new random starts by a :class:`~armrl.sim.StartSampler` as in training.  Unit:
+   at new random starts by a :class:`~armrl.sim.batch.StartSampler` as in training.  Unit:
    *arm control-steps per second*, summed over the batch; one control step is
    ``sim.substeps`` integration steps of ``sim.dt`` with the joint-limit, collision and
    blow-up checks after each, and the goal, time-out and reward at the end.
-2. **Training**: :meth:`armrl.experiment.Trainer.run_cycle` (everything the ``train``
+2. **Training**: :meth:`armrl.train.trainer.Trainer.run_cycle` (everything the ``train``
    loop does per step: observe, tile-code, act, step, learn, tally, restart) for each
    of the four experiments with 1 and 32 lanes, from fresh learners, in cycles of a
    few trials, called as ``armrl train`` calls it: with a progress callback every
@@ -23,7 +23,7 @@ What is measured (all in this process, on this machine)
    episode's end; unit: env steps per second (one env step is ``frame_skip = 2``
    MuJoCo steps of 0.01 s).  Skipped, saying so, without ``gymnasium[mujoco]`` (the
    ``bench`` extra).  And PyBullet stepping the scene's URDF, set up as
-   :mod:`armrl.crosscheck` sets it up (the URDF's dynamics, no obstacles), with torque
+   :mod:`armrl.tools.crosscheck` sets it up (the URDF's dynamics, no obstacles), with torque
    control: ``setJointMotorControlArray(TORQUE_CONTROL)`` and one ``stepSimulation``
    per armrl substep, the arm put back at a random start every ``sim.max_steps``
    control steps.  Convention: one arm control-step is ``sim.substeps``
@@ -55,10 +55,10 @@ from importlib import metadata
 
 import numpy as np
 
-from armrl.agents import make_agent
-from armrl.experiment import EXPERIMENTS, Trainer, preset
-from armrl.scene import Scene, load_scene
-from armrl.sim import BACKENDS, BatchSim, StartSampler
+from armrl.learn.agents import make_agent
+from armrl.model.scene import Scene, load_scene
+from armrl.sim.batch import BACKENDS, BatchSim, StartSampler
+from armrl.train.trainer import EXPERIMENTS, Trainer, preset
 
 SIM_BATCHES = (1, 32, 256)
 TRAIN_LANES = (1, 32)
@@ -180,7 +180,7 @@ class _BulletCase:
     label = "pybullet"
 
     def __init__(self, scene: Scene) -> None:
-        from armrl.crosscheck import Perturbation, _Bullet
+        from armrl.tools.crosscheck import Perturbation, _Bullet
 
         cfg = scene.config.sim
         self.bullet = _Bullet(scene.arm.path, scene.arm, cfg.dt, cfg.gravity, Perturbation())

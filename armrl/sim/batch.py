@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from armrl.errors import PlanarModelError, SceneError
-from armrl.scene import Scene
+from armrl.model.scene import Scene
 
 NONE, GOAL, COLLISION, JOINT_LIMIT, TIMEOUT, BLOWUP = range(6)
 EVENT_NAMES = (None, "goal", "collision", "joint_limit", "timeout", "blowup")
@@ -122,7 +122,7 @@ class BatchSim:
     threads
         Threads for Pinocchio's parallel ABA and collision checks.
     backend
-        ``"numba"``: :meth:`step` runs the compiled planar kernel of :mod:`armrl.fastsim`
+        ``"numba"``: :meth:`step` runs the compiled planar kernel of :mod:`armrl.sim.planar`
         (:class:`~armrl.errors.PlanarModelError` if the arm's collision geometry is not
         in-plane cylinders); ``"pinocchio"``: Pinocchio's ABA and coal's collision checks
         (the reference); ``"auto"``: numba where the arm allows it, else Pinocchio, with
@@ -138,7 +138,7 @@ class BatchSim:
         The backend in use, ``"numba"`` or ``"pinocchio"``.
     end_q
         Joint angles in which each lane's last ended trial ended, ``(B, n)``: set by
-        :meth:`step` (and the fused loop of :mod:`armrl.fastloop`) for the lanes whose
+        :meth:`step` (and the fused loop of :mod:`armrl.train.fused`) for the lanes whose
         trial ends, so that the final state stays known after a lane is restarted.
     """
 
@@ -171,7 +171,9 @@ class BatchSim:
         )
         self._fast, self.backend = None, "pinocchio"
         if backend != "pinocchio":
-            from armrl.fastsim import PlanarStepper  # here: armrl.fastsim imports armrl.sim
+            from armrl.sim.planar import (
+                PlanarStepper,  # here: armrl.sim.planar imports armrl.sim.batch
+            )
 
             try:
                 self._fast, self.backend = PlanarStepper(scene, mode), "numba"
@@ -199,7 +201,7 @@ class BatchSim:
 
     def kernel_args(self) -> tuple[np.ndarray, ...]:
         """``(q, dq, steps, bound, par, body, limits, cyl, obs)``: the state and the
-        numba backend's arrays, as :func:`armrl.fastsim.step_lanes` takes them."""
+        numba backend's arrays, as :func:`armrl.sim.planar.step_lanes` takes them."""
         if self._fast is None:
             raise ValueError("kernel_args: only the numba backend has compiled kernels")
         return (self.q, self.dq, self.steps, *self._fast.kernel_args())
@@ -308,9 +310,9 @@ SCREEN_BAND = 1e-4  # m: start screening leaves cases this close to a boundary t
 def _start_ok(sim: BatchSim, q: np.ndarray) -> np.ndarray:
     """Which configurations ``q`` ``(K, n)`` are valid starts: clear of the obstacles (coal,
     :attr:`BatchSim.checker`) and with the end effector farther than twice the goal
-    tolerance from the destination (:meth:`armrl.robot.Arm.end_effector`).
+    tolerance from the destination (:meth:`armrl.model.arm.Arm.end_effector`).
 
-    With the numba backend the planar model answers first (:func:`armrl.fastsim.screen_starts`)
+    With the numba backend the planar model answers first (:func:`armrl.sim.planar.screen_starts`)
     and the reference checks run only on configurations within ``SCREEN_BAND`` of contact
     or of the distance limit; the planar distances agree with coal's to 2.5e-6 m and its
     end effector with Pinocchio's to 1e-12 m (``tests/test_fastsim.py``), so the answers
@@ -392,7 +394,7 @@ class StartSampler:
 
     def buffers(self) -> tuple[np.ndarray, np.ndarray]:
         """``(starts, position)``: the drawn starts ``(B, block, n)`` and each lane's next
-        unused one ``(B,)``, shared, not copied.  The kernels of :mod:`armrl.fastloop` take
+        unused one ``(B,)``, shared, not copied.  The kernels of :mod:`armrl.train.fused` take
         starts from them exactly as :meth:`reset` does and leave the refills to it."""
         return self._buf, self._pos
 

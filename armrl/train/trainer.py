@@ -15,7 +15,7 @@ the critic's value at the trials' start states.
 
 The loop itself is :func:`step_loop` (one ``act``/``step``/``learn`` round trip
 through Python per control step), run compiled whole by
-:func:`armrl.fastloop.run_lanes` for the numba backend and armrl's own learners,
+:func:`armrl.train.fused.run_lanes` for the numba backend and armrl's own learners,
 with bit for bit the same results (``tests/test_fastloop.py``).
 """
 
@@ -30,13 +30,13 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from armrl import fastloop
-from armrl.agents import Q_POS_ACTIONS, Q_TOR_ACTIONS, AgentConfig, make_agent
 from armrl.config import field, from_table
 from armrl.errors import ConfigError
-from armrl.fastloop import tally_lane
-from armrl.scene import Scene, load_scene
-from armrl.sim import BatchSim, StartSampler
+from armrl.learn.agents import Q_POS_ACTIONS, Q_TOR_ACTIONS, AgentConfig, make_agent
+from armrl.model.scene import Scene, load_scene
+from armrl.sim.batch import BatchSim, StartSampler
+from armrl.train import fused as fastloop
+from armrl.train.fused import tally_lane
 
 EXPERIMENTS = ("ahc-pos", "ahc-tor", "q-pos", "q-tor")
 METRIC_COLUMNS = (
@@ -172,7 +172,7 @@ def step_loop(
     every: int = 1,
 ) -> None:
     """Run the active lanes until each has ended ``target`` trials, one control step per
-    iteration in Python: the reference of :func:`armrl.fastloop.run_lanes` (same
+    iteration in Python: the reference of :func:`armrl.train.fused.run_lanes` (same
     arguments), and the loop for other backends and agents.
 
     Per step: the active lanes act, every lane is stepped, the active lanes learn (when
@@ -180,7 +180,7 @@ def step_loop(
     trials stop, and the others whose trial ended get a new start (where training adds
     the critic's value to ``v_start``).  ``on_step(trials, successes)`` hears the
     totals after every ``every`` steps (or as many as it answered last time, see
-    :func:`armrl.fastloop.next_call`) and after the last.
+    :func:`armrl.train.fused.next_call`) and after the last.
     """
     learn = v_start is not None
     until = fastloop.next_call(None, every)  # steps until the next call of on_step
@@ -203,7 +203,7 @@ def step_loop(
 
 
 def run_lanes(sim, sampler, agent, *args, **kwargs) -> None:
-    """:func:`armrl.fastloop.run_lanes` where it applies, else :func:`step_loop`."""
+    """:func:`armrl.train.fused.run_lanes` where it applies, else :func:`step_loop`."""
     fused = fastloop.supported(sim, agent)
     (fastloop.run_lanes if fused else step_loop)(sim, sampler, agent, *args, **kwargs)
 
@@ -242,7 +242,7 @@ class Trainer:
         after the cycle's last) with the totals over lanes so far in this cycle (for
         progress bars and live views); if it returns a positive integer ``k``, the next
         call comes ``k`` steps later instead.  Calls are not free: one per step costs
-        about 8 microseconds per step in the compiled loop (:mod:`armrl.fastloop`).
+        about 8 microseconds per step in the compiled loop (:mod:`armrl.train.fused`).
         """
         cfg, sim, agent = self.config, self.sim, self.agent
         lanes = np.arange(cfg.seeds)

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from armrl.cmac import CMACConfig, TileCoder, cmac_values, normal, seed_streams, uniform
 from armrl.config import field
 from armrl.errors import ConfigError
+from armrl.learn.tiles import CMACConfig, TileCoder, cmac_values, normal, seed_streams, uniform
 
 Q_POS_ACTIONS = (-0.4, -0.2, -0.1, -0.05, -0.025, 0.0, 0.025, 0.05, 0.1, 0.2, 0.4)
 Q_TOR_ACTIONS = (-10.0, -5.0, -2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0, 5.0, 10.0)
@@ -241,7 +241,7 @@ class AHCAgent(_Agent):
         return eps
 
     def kernel_args(self) -> tuple:
-        """The learners' arrays and constants as :func:`armrl.fastloop.ahc_steps` takes them:
+        """The learners' arrays and constants as :func:`armrl.train.fused.ahc_steps` takes them:
         ``(weights, idx, idx_next, v, a, mu, sigma, side, rng, queue idx, queue extra,
         queue length, sigma floor, sigma cap, alpha, beta, gamma, lambda)``, the arrays
         shared, not copied."""
@@ -419,7 +419,7 @@ def ahc_learn(
 @nb.njit(cache=True, inline="always")
 def ahc_value_lane(w, idx, b):  # pragma: no cover
     """The critic ``V(x)`` of lane ``b`` at the cells ``idx[b]`` (float64 sum, as
-    :func:`armrl.cmac.cmac_values`)."""
+    :func:`armrl.learn.tiles.cmac_values`)."""
     s = 0.0
     for t in range(idx.shape[1]):
         s += w[b, 0, idx[b, t]]
@@ -518,7 +518,7 @@ class QAgent(_Agent):
         return delta
 
     def kernel_args(self) -> tuple:
-        """The learners' arrays and constants as :func:`armrl.fastloop.q_steps` takes them:
+        """The learners' arrays and constants as :func:`armrl.train.fused.q_steps` takes them:
         ``(weights, idx, idx_next, choice, qsel, rng, actions, queue idx, queue actions,
         queue length, temperature, beta, gamma, lambda, n in the weights' precision)``, the
         arrays shared, not copied."""

@@ -9,8 +9,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from armrl.scene import Scene, load_scene
-from armrl.sim import EVENT_NAMES, BatchSim, sample_starts
+from armrl.model.scene import Scene, load_scene
+from armrl.sim.batch import EVENT_NAMES, BatchSim, sample_starts
 
 
 class ArmEnv(gym.Env):
@@ -18,7 +18,7 @@ class ArmEnv(gym.Env):
 
     The task of Tham & Prager (1993), section 3, on any planar serial arm that
     :func:`armrl.load_arm` accepts.  The dynamics are Pinocchio's ABA, collisions
-    are checked with FCL at every integration substep (see :mod:`armrl.sim`).
+    are checked with FCL at every integration substep (see :mod:`armrl.sim.batch`).
 
     Observation
     -----------
@@ -57,12 +57,12 @@ class ArmEnv(gym.Env):
     Parameters
     ----------
     scene
-        A :class:`~armrl.scene.Scene`, a scene file, or ``None`` for the packaged
+        A :class:`~armrl.model.scene.Scene`, a scene file, or ``None`` for the packaged
         ``scenes/paper.toml``.
     control
         ``"torque"`` or ``"position"``.
     render_mode
-        Only ``None`` is supported here; :mod:`armrl.viewer` streams to a browser.
+        Only ``None`` is supported here; :mod:`armrl.viz.viewer` streams to a browser.
     """
 
     metadata = {"render_modes": []}
