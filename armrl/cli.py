@@ -56,7 +56,7 @@ def _override(table: dict, assignment: str) -> None:
 
 def _train_config(args: argparse.Namespace):
     from armrl.config import read_toml
-    from armrl.train.trainer import config_from_table
+    from armrl.train.presets import config_from_table
 
     table = read_toml(Path(args.config)) if args.config else {}
     for name in ("cycles", "trials", "seeds", "seed", "threads"):
@@ -322,7 +322,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from armrl.tools.reproduce import reproduce
-    from armrl.train.trainer import EXPERIMENTS
+    from armrl.train.presets import EXPERIMENTS
 
     out = Path(args.out)
     print(f"armrl reproduce: budget {args.budget} -> {out}")
@@ -473,7 +473,7 @@ def _positive(kind):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from armrl.train.trainer import EXPERIMENTS
+    from armrl.train.presets import EXPERIMENTS
 
     parser = argparse.ArgumentParser(prog="armrl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

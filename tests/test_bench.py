@@ -18,7 +18,7 @@ import pytest
 from armrl.cli import PROGRESS_STEPS, main
 from armrl.sim.batch import BACKENDS
 from armrl.tools import bench
-from armrl.train.trainer import EXPERIMENTS
+from armrl.train.presets import EXPERIMENTS
 
 
 @pytest.fixture(scope="module")

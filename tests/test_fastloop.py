@@ -1,7 +1,7 @@
 """Tests of the compiled training and evaluation loop (:mod:`armrl.train.fused`).
 
 The fused kernels must give bit for bit what the Python loop
-(:func:`armrl.train.trainer.step_loop`, one ``act``/``step``/``learn`` round trip per
+(:func:`armrl.train.loop.step_loop`, one ``act``/``step``/``learn`` round trip per
 control step) gives: the metric rows, the learners' weights, queues and random
 streams, and the start samplers' buffers, for all four experiments, several lanes,
 the two-link and the three-link (hashed CMAC) scenes, with and without an
@@ -23,7 +23,8 @@ from armrl.learn.agents import AgentConfig, QAgent, make_agent
 from armrl.learn.tiles import CMACConfig
 from armrl.model.scene import data_path, load_scene
 from armrl.train import fused as fastloop
-from armrl.train.trainer import EXPERIMENTS, Trainer, evaluate, preset
+from armrl.train.presets import EXPERIMENTS, preset
+from armrl.train.trainer import Trainer, evaluate
 
 
 @pytest.fixture(scope="module")

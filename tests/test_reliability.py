@@ -40,8 +40,9 @@ from armrl.train.checkpoint import (
     restore_checkpoint,
     write_checkpoint,
 )
+from armrl.train.presets import preset
 from armrl.train.runs import read_config, train_run, write_config, write_summary
-from armrl.train.trainer import Trainer, preset
+from armrl.train.trainer import Trainer
 
 ARGS = ["q-tor", "--cycles", "6", "--trials", "400", "--seeds", "2", "--seed", "11"]
 

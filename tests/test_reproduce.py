@@ -17,8 +17,9 @@ import pytest
 
 from armrl.cli import main
 from armrl.tools.report import TABLE2_COLUMNS, ik_solutions, peaks, value_surface
+from armrl.train.presets import preset
 from armrl.train.runs import read_config
-from armrl.train.trainer import Trainer, preset
+from armrl.train.trainer import Trainer
 
 
 def test_peaks_finds_separate_hills_not_ridges():

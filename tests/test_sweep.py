@@ -43,8 +43,8 @@ import pytest
 from armrl.cli import main
 from armrl.errors import ConfigError
 from armrl.tools.sweep import load_sweep, parse_sweep, run_sweep, seed_results
+from armrl.train.presets import config_from_table
 from armrl.train.runs import train_run, write_config
-from armrl.train.trainer import config_from_table
 
 TINY = """
 experiment = "ahc-pos"

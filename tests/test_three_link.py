@@ -19,8 +19,9 @@ import pytest
 
 from armrl.cli import main
 from armrl.model.scene import load_scene
+from armrl.train.presets import preset
 from armrl.train.runs import load_run
-from armrl.train.trainer import Trainer, evaluate, preset
+from armrl.train.trainer import Trainer, evaluate
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "three_link.toml"
 

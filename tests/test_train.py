@@ -33,8 +33,9 @@ from armrl.cli import main
 from armrl.learn.agents import Q_POS_ACTIONS, make_agent
 from armrl.model.scene import DEFAULT_SCENE, data_path, load_scene
 from armrl.train.checkpoint import check_finite
+from armrl.train.presets import EXPERIMENTS, preset
 from armrl.train.runs import load_run, read_metrics, write_agents, write_config, write_metrics
-from armrl.train.trainer import EXPERIMENTS, METRIC_COLUMNS, Trainer, evaluate, preset
+from armrl.train.trainer import METRIC_COLUMNS, Trainer, evaluate
 
 PAPER_COLUMNS = [
     "experiment",

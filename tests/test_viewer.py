@@ -44,7 +44,8 @@ from armrl.cli import main
 from armrl.model.scene import load_scene, scene_from_table
 from armrl.model.urdfgen import write_planar_arm
 from armrl.sim.batch import BatchSim
-from armrl.train.trainer import Trainer, preset
+from armrl.train.presets import preset
+from armrl.train.trainer import Trainer
 from armrl.viz.viewer import TrainingView, Trial, Viewer, ViewerError
 
 CHROMIUM = shutil.which("chromium") or (

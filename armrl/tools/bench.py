@@ -58,7 +58,8 @@ import numpy as np
 from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
 from armrl.sim.batch import BACKENDS, BatchSim, StartSampler
-from armrl.train.trainer import EXPERIMENTS, Trainer, preset
+from armrl.train.presets import EXPERIMENTS, preset
+from armrl.train.trainer import Trainer
 
 SIM_BATCHES = (1, 32, 256)
 TRAIN_LANES = (1, 32)

@@ -38,8 +38,9 @@ from armrl.tools.report import (
     value_surface,
     write_table2,
 )
+from armrl.train.presets import EXPERIMENTS, preset
 from armrl.train.runs import write_agents, write_config, write_metrics, write_summary
-from armrl.train.trainer import EXPERIMENTS, Trainer, evaluate, preset
+from armrl.train.trainer import Trainer, evaluate
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ import numpy as np
 
 from armrl.config import read_toml, to_table
 from armrl.errors import ConfigError
-from armrl.train.trainer import EXPERIMENTS, TrainConfig, config_from_table
+from armrl.train.presets import EXPERIMENTS, TrainConfig, config_from_table
 
 FORMAT_VERSION = 1
 TOP_KEYS = (
@@ -281,7 +281,7 @@ def parse_sweep(table: dict, path: Path | str = "sweep.toml") -> Sweep:
     ------
     ConfigError
         Naming the key: unknown keys, bad values, grid or random values that do not
-        make a valid :class:`~armrl.train.trainer.TrainConfig`.
+        make a valid :class:`~armrl.train.presets.TrainConfig`.
     """
     path = Path(path)
     base_dir = path.resolve().parent

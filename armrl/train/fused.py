@@ -1,7 +1,7 @@
 """The training and evaluation loops compiled whole: the fast path of
 :meth:`armrl.train.trainer.Trainer.run_cycle` and :func:`armrl.train.trainer.evaluate`.
 
-The loop of :func:`armrl.train.trainer.step_loop` makes, per control step, a dozen
+The loop of :func:`armrl.train.loop.step_loop` makes, per control step, a dozen
 calls from Python (observation, act, step, learn, tally, restarts), each a numba
 kernel or a numpy operation whose call overhead (1-20 microseconds) exceeds the
 work it does for a few lanes.  Here one kernel call runs every lane for many
@@ -65,7 +65,7 @@ from armrl.sim import planar as fastsim
 from armrl.sim.batch import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
 from armrl.sim.planar import check_actions, step_lanes, step_outputs, workspace
 
-# counts[:, k] of a cycle, as armrl.train.trainer.tally keeps them
+# counts[:, k] of a cycle, as armrl.train.loop.tally keeps them
 STEPS, SUCCESSES, COLLISIONS, JOINT_LIMITS, TIMEOUTS, BLOWUPS, COLLISION_REWARD = range(7)
 # between on_step calls this many control steps apart or more, the lanes run one after
 # the other (lane-major); closer calls (a live view's, step by step) run them in lockstep
@@ -347,7 +347,7 @@ _drop_stale_cache()
 
 def supported(sim: BatchSim, agent) -> bool:
     """Whether :func:`run_lanes` can run this simulator and agent (the numba backend and
-    armrl's own learners); otherwise use :func:`armrl.train.trainer.step_loop`."""
+    armrl's own learners); otherwise use :func:`armrl.train.loop.step_loop`."""
     return sim._fast is not None and type(agent) in (AHCAgent, QAgent)
 
 
@@ -367,7 +367,7 @@ def run_lanes(
     """Run the active lanes until each has ended ``target`` trials, in place.
 
     The lanes must stand at their trials' starts.  Exactly what
-    :func:`armrl.train.trainer.step_loop` does with the same arguments, and ``on_step``
+    :func:`armrl.train.loop.step_loop` does with the same arguments, and ``on_step``
     sees what it sees (see the module docstring), in one kernel call per block of
     starts or, with ``on_step``, per ``every`` steps.
 

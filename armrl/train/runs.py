@@ -3,7 +3,7 @@
 A run directory holds
 
 ``config.toml``
-    The fully resolved :class:`~armrl.train.trainer.TrainConfig`.
+    The fully resolved :class:`~armrl.train.presets.TrainConfig`.
 ``metrics.csv``
     One row per seed per cycle (columns :data:`~armrl.train.trainer.METRIC_COLUMNS`).
 ``summary.json``
@@ -45,7 +45,8 @@ from armrl.train.checkpoint import (
     restore_checkpoint,
     write_checkpoint,
 )
-from armrl.train.trainer import METRIC_COLUMNS, TrainConfig, Trainer, config_from_table
+from armrl.train.presets import TrainConfig, config_from_table
+from armrl.train.trainer import METRIC_COLUMNS, Trainer
 
 FORMAT_VERSION = 1
 RUN_FILES = ("config.toml", "metrics.csv", "summary.json", "agents.npz", NAME)

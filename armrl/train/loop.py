@@ -1,0 +1,89 @@
+"""The reference training and evaluation loop, one control step per Python iteration.
+
+:func:`step_loop` is the loop every caller shares: training and evaluation (through
+:func:`run_lanes`, which runs the compiled :func:`armrl.train.fused.run_lanes` instead
+where it applies, bit for bit the same), report rollouts, viewer recordings and the
+bench.  Its ``on_transition`` hook sees every step, for callers that record trajectories.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numba as nb
+import numpy as np
+
+from armrl.sim.batch import BatchSim, StartSampler, StepResult
+from armrl.train import fused
+from armrl.train.fused import tally_lane
+
+
+@nb.njit(cache=True)
+def tally(event, reward, active, done, trials, counts):  # pragma: no cover
+    """Add one control step of every active lane to its cycle counters.
+
+    ``counts[:, k]``: 0 steps, 1 successes, 2 collisions, 3 joint limits, 4 time-outs,
+    5 blow-ups, 6 sum of collision rewards.
+    """
+    for b in range(event.shape[0]):
+        if active[b]:
+            tally_lane(b, event[b], reward[b], done[b], trials, counts)
+
+
+def step_loop(
+    sim: BatchSim,
+    sampler: StartSampler,
+    agent,
+    active: np.ndarray,
+    trials: np.ndarray,
+    counts: np.ndarray,
+    target: int,
+    v_start: np.ndarray | None = None,
+    greedy: bool = False,
+    on_step: Callable[[int, int], None] | None = None,
+    every: int = 1,
+    on_transition: Callable[[StepResult, np.ndarray], None] | None = None,
+) -> None:
+    """Run the active lanes until each has ended ``target`` trials, one control step per
+    iteration in Python: the reference of :func:`armrl.train.fused.run_lanes` (same
+    arguments), and the loop for other backends and agents.
+
+    Per step: the active lanes act, every lane is stepped, the active lanes learn (when
+    ``v_start`` is given: training) and are tallied, lanes that have ended ``target``
+    trials stop, and the others whose trial ended get a new start (where training adds
+    the critic's value to ``v_start``).  ``on_step(trials, successes)`` hears the
+    totals after every ``every`` steps (or as many as it answered last time, see
+    :func:`armrl.train.fused.next_call`) and after the last.
+
+    ``on_transition(result, stepped)``, if given, is called after every step (and after
+    the restarts it caused) with the step's :class:`~armrl.sim.batch.StepResult` and the
+    lanes that took it ``(B,)``: a lane whose trial ended then stands at its next start
+    and :attr:`~armrl.sim.batch.BatchSim.end_q` holds the state the trial ended in.
+    """
+    learn = v_start is not None
+    until = fused.next_call(None, every)  # steps until the next call of on_step
+    while active.any():
+        action = agent.act(sim.observation(), greedy=greedy, active=active)
+        result = sim.step(action)
+        done = result.terminated | result.truncated
+        if learn:
+            agent.learn(sim.observation(), result.reward, result.terminated, done, active)
+        tally(result.event, result.reward, active, done, trials, counts)
+        stepped = active.copy() if on_transition is not None else active
+        active &= trials < target
+        restart = np.flatnonzero(done & active)
+        if restart.size:
+            sampler.reset(restart)
+            if learn:
+                v_start[restart] += agent.value(sim.observation())[restart]
+        if on_transition is not None:
+            on_transition(result, stepped)
+        until -= 1
+        if on_step is not None and (until == 0 or not active.any()):
+            until = fused.next_call(on_step(int(trials.sum()), int(counts[:, 1].sum())), every)
+
+
+def run_lanes(sim, sampler, agent, *args, **kwargs) -> None:
+    """:func:`armrl.train.fused.run_lanes` where it applies, else :func:`step_loop`."""
+    compiled = fused.supported(sim, agent)
+    (fused.run_lanes if compiled else step_loop)(sim, sampler, agent, *args, **kwargs)

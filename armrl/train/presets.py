@@ -1,0 +1,106 @@
+"""The four experiments of Table 1: their presets and the run configuration.
+
+:data:`TABLE1` holds the paper's values, :data:`DEVIATIONS` armrl's measured changes to
+them (the reasons are in docs/learning.md), and :class:`TrainConfig` a whole run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from armrl.config import field, from_table
+from armrl.errors import ConfigError
+from armrl.learn.agents import Q_POS_ACTIONS, Q_TOR_ACTIONS, AgentConfig
+
+EXPERIMENTS = ("ahc-pos", "ahc-tor", "q-pos", "q-tor")
+
+# Table 1 of the paper.  Deviations are applied from ``DEVIATIONS`` below; the measured
+# reasons are in docs/learning.md.
+TABLE1 = {
+    "ahc-pos": {"kind": "ahc", "alpha": 0.1, "beta": 0.005, "sigma_start": 0.1},
+    "ahc-tor": {"kind": "ahc", "alpha": 0.1, "beta": 0.5, "sigma_start": 10.0},
+    "q-pos": {"kind": "q", "beta": 0.5, "actions": Q_POS_ACTIONS},
+    "q-tor": {"kind": "q", "beta": 0.5, "actions": Q_TOR_ACTIONS},
+}
+DEVIATIONS = {
+    # Table 1's beta = 0.005 collapses AHC-POS (successes fall from 10 % to 1 % in six
+    # cycles, trials end in time-outs); ten times smaller learns to 98 % in six cycles.
+    "ahc-pos": {"beta": 0.0005},
+    # Table 1's sigma_start = 10 Nm throws this 0.5 kg-per-link arm into its joint limits in
+    # 3.6 steps on average; after 8 cycles it still succeeds in under 1 % of trials.  With
+    # 2 Nm it succeeds in 86 % of trials in cycle 6 (mean of 4 seeds).
+    "ahc-tor": {"sigma_start": 2.0},
+}
+CONTROL = {"ahc-pos": "position", "ahc-tor": "torque", "q-pos": "position", "q-tor": "torque"}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A whole training run: experiment, budget, scene and learner."""
+
+    experiment: str = field("ahc-pos", choices=EXPERIMENTS)
+    control: str = field("position", choices=("position", "torque"))
+    cycles: int = field(10, ge=1, doc="training cycles")
+    trials: int = field(5000, ge=1, doc="trials per cycle (the paper's 5000)")
+    seeds: int = field(1, ge=1, le=4096, doc="independent learners, one lane each")
+    seed: int = field(0, ge=0, doc="seed of lane 0; lane k uses seed + k")
+    threads: int = field(1, ge=1, le=64, doc="threads for Pinocchio's batched calls")
+    scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
+    urdf: str = field("", doc="URDF to use instead of the scene's")
+    agent: AgentConfig = field(AgentConfig())
+
+    def __post_init__(self) -> None:
+        """The learner and the control mode must be the experiment's (Table 1)."""
+        kind, control = TABLE1[self.experiment]["kind"], CONTROL[self.experiment]
+        if self.agent.kind != kind:
+            raise ConfigError(
+                f"agent.kind: experiment {self.experiment} uses {kind!r}, got {self.agent.kind!r}"
+            )
+        if self.control != control:
+            raise ConfigError(
+                f"control: experiment {self.experiment} uses {control!r}, got {self.control!r}"
+            )
+
+
+def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
+    """The configuration of one of the four experiments.
+
+    Parameters
+    ----------
+    experiment
+        ``ahc-pos``, ``ahc-tor``, ``q-pos`` or ``q-tor``.
+    table1
+        Use Table 1's values exactly, without armrl's measured :data:`DEVIATIONS`.
+    overrides
+        Further :class:`TrainConfig` fields.
+    """
+    if experiment not in EXPERIMENTS:
+        raise ConfigError(f"experiment: must be one of {list(EXPERIMENTS)}, got {experiment!r}")
+    values = dict(TABLE1[experiment])
+    if not table1:
+        values.update(DEVIATIONS.get(experiment, {}))
+    agent = AgentConfig(**values)
+    base = TrainConfig(experiment=experiment, control=CONTROL[experiment], agent=agent)
+    return dataclasses.replace(base, **overrides)
+
+
+def config_from_table(
+    table: dict, experiment: str | None = None, table1: bool = False
+) -> TrainConfig:
+    """A :class:`TrainConfig` from a TOML table, on top of the experiment's preset."""
+    name = experiment or table.get("experiment", "ahc-pos")
+    base = dataclasses.asdict(preset(name, table1=table1))
+    merged = _merge(base, table)
+    merged["experiment"] = name
+    return from_table(TrainConfig, merged)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
