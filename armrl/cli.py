@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from armrl.errors import ConfigError, SceneError, TrainingError, URDFError
+from armrl.train.session import PROGRESS_STEPS
 
 
 def _override(table: dict, assignment: str) -> None:
@@ -70,7 +71,6 @@ def _train_config(args: argparse.Namespace):
     return config_from_table(table, args.experiment, table1=args.table1)
 
 
-PROGRESS_STEPS = 2000  # control steps between two updates of the progress line
 
 
 def _progress(trainer, started: float, every: int = 1, check=None, show_rate: bool = True):

@@ -15,7 +15,7 @@ What is measured (all in this process, on this machine)
    loop does per step: observe, tile-code, act, step, learn, tally, restart) for each
    of the four experiments with 1 and 32 lanes, from fresh learners, in cycles of a
    few trials, called as ``armrl train`` calls it: with a progress callback every
-   :data:`armrl.cli.PROGRESS_STEPS` control steps (here one that does nothing; the
+   :data:`armrl.train.session.PROGRESS_STEPS` control steps (here one that does nothing; the
    command line's draws a line at most five times a second).  Unit: *agent
    control-steps per second*, summed over lanes.
 3. **Peers.**  Gymnasium's ``Reacher-v5`` (MuJoCo), stepped alone (``gymnasium.make``,
@@ -59,6 +59,7 @@ from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
 from armrl.sim.batch import BACKENDS, BatchSim, StartSampler
 from armrl.train.presets import EXPERIMENTS, preset
+from armrl.train.session import PROGRESS_STEPS
 from armrl.train.trainer import Trainer
 
 SIM_BATCHES = (1, 32, 256)
@@ -116,11 +117,9 @@ class _SimCase:
 
 class _TrainCase:
     """``Trainer.run_cycle`` of one experiment as ``armrl train`` calls it (a progress
-    callback every :data:`armrl.cli.PROGRESS_STEPS` steps): agent control-steps per cycle."""
+    callback every :data:`armrl.train.session.PROGRESS_STEPS` steps): agent control-steps per cycle."""
 
     def __init__(self, scene: Scene, experiment: str, lanes: int) -> None:
-        from armrl.cli import PROGRESS_STEPS
-
         self.label = f"training_{experiment}_{lanes}"
         trials = TRAIN_TRIALS.get(lanes, 8)
         self.trainer = Trainer(preset(experiment, seeds=lanes, trials=trials), scene)
