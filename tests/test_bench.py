@@ -15,7 +15,8 @@ import math
 
 import pytest
 
-from armrl.cli import PROGRESS_STEPS, main
+from armrl.cli import main
+from armrl.train.session import PROGRESS_STEPS
 from armrl.sim.batch import BACKENDS
 from armrl.tools import bench
 from armrl.train.presets import EXPERIMENTS

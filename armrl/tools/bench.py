@@ -117,7 +117,8 @@ class _SimCase:
 
 class _TrainCase:
     """``Trainer.run_cycle`` of one experiment as ``armrl train`` calls it (a progress
-    callback every :data:`armrl.train.session.PROGRESS_STEPS` steps): agent control-steps per cycle."""
+    callback every :data:`armrl.train.session.PROGRESS_STEPS` steps): agent control-steps
+    per cycle."""
 
     def __init__(self, scene: Scene, experiment: str, lanes: int) -> None:
         self.label = f"training_{experiment}_{lanes}"
