@@ -16,10 +16,10 @@ import math
 import pytest
 
 from armrl.cli import main
-from armrl.train.session import PROGRESS_STEPS
 from armrl.sim.batch import BACKENDS
 from armrl.tools import bench
 from armrl.train.presets import EXPERIMENTS
+from armrl.train.session import PROGRESS_STEPS
 
 
 @pytest.fixture(scope="module")
