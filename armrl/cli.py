@@ -221,7 +221,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     in_cycle = False
     try:
         if args.view:
-            from armrl.viz.viewer import train_view
+            from armrl.viz import train_view
 
             view = train_view(trainer, host=args.view_host)
         started = time.perf_counter()
@@ -273,7 +273,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_view(args: argparse.Namespace) -> int:
     from armrl.train.runs import load_run
-    from armrl.viz.viewer import Viewer, ViewerError, record_trials
+    from armrl.viz import Viewer, ViewerError, record_trials
 
     config, scene, agent = load_run(Path(args.run))
     trials = record_trials(scene, agent, config.control, args.trials, seed=args.seed)

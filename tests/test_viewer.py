@@ -1,4 +1,4 @@
-"""Tests of the meshcat viewer: :mod:`armrl.viz.viewer`, ``armrl train --view`` and ``armrl view``.
+"""Tests of the meshcat viewer: :mod:`armrl.viz`, ``armrl train --view`` and ``armrl view``.
 
 * In a real browser (Debian's headless ``chromium`` driven by ``playwright``;
   these tests skip only where chromium is absent): the live page and the static
@@ -39,14 +39,16 @@ from urllib.parse import urlparse
 import numpy as np
 import pytest
 
-import armrl.viz.viewer as viewer_module
+import armrl.viz.live as live_module
 from armrl.cli import main
 from armrl.model.scene import load_scene, scene_from_table
 from armrl.model.urdfgen import write_planar_arm
 from armrl.sim.batch import BatchSim
 from armrl.train.presets import preset
 from armrl.train.trainer import Trainer
-from armrl.viz.viewer import TrainingView, Trial, Viewer, ViewerError
+from armrl.viz import Viewer, ViewerError
+from armrl.viz.live import TrainingView
+from armrl.viz.record import Trial
 
 CHROMIUM = shutil.which("chromium") or (
     "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
@@ -117,7 +119,7 @@ def server_pids(parent: int) -> list[int]:
             args = (entry / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"armrl.viz.viewer" not in args or b"--serve" not in args or b"--parent" not in args:
+        if b"armrl.viz.server" not in args or b"--serve" not in args or b"--parent" not in args:
             continue
         if args[args.index(b"--parent") + 1] == str(parent).encode():
             out.append(int(entry.name))
@@ -616,7 +618,7 @@ def test_frames_are_throttled_and_show_whole_trials(
     clock = _Clock()
     with Viewer(scene) as viewer:
         view = TrainingView(viewer, sim, fps=fps, budget=budget)
-        monkeypatch.setattr(viewer_module, "time", clock)
+        monkeypatch.setattr(live_module, "time", clock)
         trails = _watch_frames(view, clock, draw)
         on_step = view.callback()
         steps = calls = idle_calls = 0
@@ -698,7 +700,7 @@ def test_live_frames_are_what_meshcat_would_send(tmp_path):
 def test_replay_records_greedy_trials(run_dir):
     from armrl.sim.batch import EVENT_NAMES
     from armrl.train.runs import load_run
-    from armrl.viz.viewer import record_trials
+    from armrl.viz import record_trials
 
     config, scene, agent = load_run(run_dir)
     rng = agent.rng.copy()
