@@ -225,7 +225,7 @@ def test_cli_exit_code_of_a_wrong_model(capfd) -> None:
 
 def test_mujoco_is_optional(monkeypatch) -> None:
     """Without MuJoCo the check skips it cleanly and says so."""
-    monkeypatch.setattr(cc, "_mujoco", lambda: None)
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco now fails
     report = cc.run_crosscheck(
         urdf=URDF_DIR / "two_link.urdf", trajectories=1, seconds=0.2, configurations=30
     )
@@ -250,7 +250,7 @@ def test_mujoco_agrees_when_installed() -> None:
 def test_dynamics_copy_widens_limits_only(tmp_path: Path) -> None:
     """The dynamics part runs a copy of the URDF: limits widened, visuals dropped, the rest
     (masses, inertias, geometry) as in the file."""
-    copy = cc._dynamics_copy(URDF_DIR / "two_link.urdf", tmp_path)
+    copy = cc.dynamics_copy(URDF_DIR / "two_link.urdf", tmp_path)
     ours, theirs = load_arm(URDF_DIR / "two_link.urdf"), load_arm(copy)
     assert (theirs.lower == -cc.WIDE_LIMIT).all() and (theirs.upper == cc.WIDE_LIMIT).all()
     assert "<visual" not in copy.read_text()
@@ -271,7 +271,7 @@ def test_pybullet_copy_has_no_damping_and_no_speed_clamp(tmp_path: Path) -> None
     arm = load_arm(path)
     assert (arm.model.damping == 0.5).all()  # Pinocchio reads it; armrl's ABA ignores it
     dt, q, dq = 1e-3, np.array([0.1, 0.2]), np.array([150.0, 0.0])
-    bullet = cc._Bullet(path, arm, dt, (0.0, 0.0, 0.0), cc.Perturbation())
+    bullet = cc.Bullet(path, arm, dt, (0.0, 0.0, 0.0), cc.Perturbation())
     try:
         bullet.set_state(q, dq)
         bullet.step([0.0, 0.0])

@@ -181,10 +181,10 @@ class _BulletCase:
     label = "pybullet"
 
     def __init__(self, scene: Scene) -> None:
-        from armrl.tools.crosscheck import Perturbation, _Bullet
+        from armrl.tools.crosscheck import Bullet, Perturbation
 
         cfg = scene.config.sim
-        self.bullet = _Bullet(scene.arm.path, scene.arm, cfg.dt, cfg.gravity, Perturbation())
+        self.bullet = Bullet(scene.arm.path, scene.arm, cfg.dt, cfg.gravity, Perturbation())
         self.substeps, self.max_steps = cfg.substeps, cfg.max_steps
         rng = np.random.default_rng(2)
         n = scene.arm.n_joints

@@ -1,0 +1,58 @@
+"""The cross-check's inputs: a scene for a bare URDF, random obstacles and configurations."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from armrl.model.arm import Arm, load_arm
+from armrl.model.collision import Obstacle
+from armrl.model.scene import Scene, scene_from_table
+
+
+def scene_for_urdf(urdf: str | os.PathLike) -> Scene:
+    """A scene of the URDF alone: no obstacles, default timing and gains, a reachable goal."""
+    urdf = Path(urdf)
+    arm = load_arm(urdf)
+    inner, outer = arm.reach()
+    goal = arm.base_xy + np.array([(inner + outer) / 2, 0.0])
+    table = {
+        "name": urdf.stem,
+        "urdf": urdf.name,
+        "goal": {"position": goal.tolist(), "tolerance": 0.01},
+    }
+    return scene_from_table(table, base=urdf.parent)
+
+
+def random_obstacles(arm: Arm, rng: np.random.Generator, count: int = 3) -> tuple[Obstacle, ...]:
+    """``count`` circles and boxes within the arm's reach, clear of its base."""
+    inner, outer = arm.reach()
+    base = arm.base_xy
+    out: list[Obstacle] = []
+    while len(out) < count:
+        r = rng.uniform(max(inner, 0.3 * outer), 0.9 * outer)
+        phi = rng.uniform(-math.pi, math.pi)
+        center = base + r * np.array([math.cos(phi), math.sin(phi)])
+        size = rng.uniform(0.05, 0.15) * outer
+        if len(out) % 2 == 0:
+            o = Obstacle(f"circle{len(out)}", "circle", tuple(center.tolist()), radius=size)
+        else:
+            o = Obstacle(
+                f"box{len(out)}",
+                "box",
+                tuple(center.tolist()),
+                size=(2 * size, float(rng.uniform(0.5, 2.0)) * size),
+                angle=float(rng.uniform(-math.pi, math.pi)),
+            )
+        if not o.contains(base, margin=0.1 * outer):
+            out.append(o)
+    return tuple(out)
+
+
+def sample_q(arm: Arm, rng: np.random.Generator, count: int) -> np.ndarray:
+    """``count`` configurations ``(count, n)`` uniform within the joint limits (and +-pi)."""
+    lo, hi = np.maximum(arm.lower, -math.pi), np.minimum(arm.upper, math.pi)
+    return rng.uniform(lo, hi, (count, arm.n_joints))
