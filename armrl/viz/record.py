@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from armrl.sim import EVENT_NAMES, BatchSim, StartSampler, StepResult
+from armrl.train.loop import step_loop
+
 
 @dataclass
 class Trial:
@@ -19,6 +22,9 @@ def record_trials(
     scene, agent, control: str, trials: int, seed: int = 0, lane: int = 0
 ) -> list[Trial]:
     """Run the greedy policy of one lane of saved agents from random starts.
+
+    The trials run in :func:`armrl.train.loop.step_loop` with only ``lane`` active; the
+    agents' random streams (``agent.rng``) are restored afterwards.
 
     Parameters
     ----------
@@ -36,8 +42,6 @@ def record_trials(
     list of Trial
         The joint angles of every trial from its start, and its outcome.
     """
-    from armrl.sim.batch import EVENT_NAMES, BatchSim, StartSampler
-
     batch = agent.batch
     if not 0 <= lane < batch:
         raise ValueError(f"lane must be in [0, {batch}), got {lane}")
@@ -45,19 +49,32 @@ def record_trials(
     sampler = StartSampler(sim, [np.random.default_rng([seed, k]) for k in range(batch)])
     sampler.reset(np.arange(batch))
     active = np.zeros(batch, dtype=bool)
-    active[lane] = True
+    active[lane] = trials > 0
+    out: list[Trial] = []
+    path = [sim.q[lane].copy()]
+
+    def on_transition(result: StepResult, stepped: np.ndarray) -> None:
+        if not (result.terminated[lane] or result.truncated[lane]):
+            path.append(sim.q[lane].copy())
+            return
+        # the lane stands at its next start; the trial ended in sim.end_q
+        path.append(sim.end_q[lane].copy())
+        out.append(Trial(np.array(path), EVENT_NAMES[int(result.event[lane])]))
+        path[:] = [sim.q[lane].copy()]
+
     saved = agent.rng.copy()
-    out = []
     try:
-        for _ in range(trials):
-            path = [sim.q[lane].copy()]
-            while True:
-                result = sim.step(agent.act(sim.observation(), greedy=True, active=active))
-                path.append(sim.q[lane].copy())
-                if result.terminated[lane] or result.truncated[lane]:
-                    out.append(Trial(np.array(path), EVENT_NAMES[int(result.event[lane])]))
-                    break
-            sampler.reset(np.array([lane]))
+        step_loop(
+            sim,
+            sampler,
+            agent,
+            active,
+            np.zeros(batch, dtype=np.int64),
+            np.zeros((batch, 7)),
+            trials,
+            greedy=True,
+            on_transition=on_transition,
+        )
     finally:
         agent.rng[...] = saved
     return out
