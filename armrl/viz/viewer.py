@@ -92,16 +92,13 @@ class _FrameEncoder:
         import umsgpack
         from meshcat.commands import SetObject
 
-        from armrl.sim.planar import PlanarModel, frames_batch
+        from armrl.sim.planar import PlanarModel
 
         arm = viewer.arm
-        self.arm, self.z, self.pin = arm, arm.plane_z, pin
-        # the trail's end-effector positions by the compiled planar chain (exact, see
+        self.z, self.pin = arm.plane_z, pin
+        # the trail's end-effector positions by the simulator's planar model (exact, see
         # armrl.sim.planar): a tenth of the cost of Arm.end_effector on a trial's states
-        planar = PlanarModel.from_arm(arm)
-        self._frames_batch, self._bodies = frames_batch, planar.pack_bodies()
-        self._tip_joint, self._tip = planar.tip_joint, np.asarray(planar.tip, dtype=float)
-        self._planar = np.empty((max_points, arm.n_joints, 5))
+        self.planar = PlanarModel.from_arm(arm)
         self.model, self.data = arm.model, arm.model.createData()
         self.gmodel = arm.visual_model
         self.gdata = pin.GeometryData(self.gmodel)
@@ -137,16 +134,6 @@ class _FrameEncoder:
         self._xyz = np.empty((vertices, 3), dtype=np.float32)
         self.messages = len(self.links) + 1
 
-    def end_effector(self, q: np.ndarray) -> np.ndarray:
-        """End-effector positions ``(k, 2)`` of ``k <= max_points`` configurations ``(k, n)``."""
-        q = np.ascontiguousarray(q, dtype=float).reshape(-1, self.arm.n_joints)
-        out = self._planar[: len(q)]
-        self._frames_batch(self._bodies, q, out)
-        frame = out[:, self._tip_joint]
-        c, s = np.cos(frame[:, 4]), np.sin(frame[:, 4])
-        x, y = self._tip
-        return np.column_stack([frame[:, 2] + c * x - s * y, frame[:, 3] + s * x + c * y])
-
     def __call__(self, q: np.ndarray, trail_q: np.ndarray) -> list[tuple[bytes, bytes, bytes]]:
         """Commands placing the arm at ``q`` and the trail through the end effector at
         every row of ``trail_q``."""
@@ -160,7 +147,7 @@ class _FrameEncoder:
             matrix[:, 1:] = np.frombuffer(t.T.astype(">f8").tobytes(), np.uint8).reshape(16, 8)
             out.append((b"set_transform", path, head + matrix.tobytes()))
         xyz = self._xyz
-        points = self.end_effector(trail_q)
+        points = self.planar.end_effector(trail_q)
         xyz[:, :2] = points[np.minimum(self._index, len(points) - 1)]
         xyz[:, 2] = self.z
         path, before, after = self._trail
