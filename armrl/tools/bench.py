@@ -6,8 +6,10 @@ What is measured (all in this process, on this machine)
    arms of the scene, both backends (``numba``, ``pinocchio``), in both control modes:
    torque control with pre-sampled random torques (uniform in +-5 Nm), and position
    control (the PD law of Eq. 7 at every substep) with pre-sampled random position
-   changes (uniform in +-``sim.max_position_change``); lanes whose trial ended are put
-   at new random starts by a :class:`~armrl.sim.batch.StartSampler` as in training.  Unit:
+   changes (uniform in +-``sim.max_position_change``), driven by the reference loop
+   :func:`armrl.train.loop.step_loop` (act, step, tally, and new random starts from a
+   :class:`~armrl.sim.batch.StartSampler` for the lanes whose trial ended, as in training)
+   with an agent that plays the pre-sampled actions and does not learn.  Unit:
    *arm control-steps per second*, summed over the batch; one control step is
    ``sim.substeps`` integration steps of ``sim.dt`` with the joint-limit, collision and
    blow-up checks after each, and the goal, time-out and reward at the end.
@@ -58,6 +60,7 @@ import numpy as np
 from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
 from armrl.sim.batch import BACKENDS, BatchSim, StartSampler
+from armrl.train.loop import step_loop
 from armrl.train.presets import EXPERIMENTS, preset
 from armrl.train.session import PROGRESS_STEPS
 from armrl.train.trainer import Trainer
@@ -67,6 +70,7 @@ TRAIN_LANES = (1, 32)
 TABLE1_MEMORY_K = {"ahc": 672, "q": 2048}  # Table 1: memory per agent, K = 1024 bytes
 TORQUE_RANGE = 5.0  # Nm: the random torques of the simulator and PyBullet measurements
 SIM_CONTROLS = ("torque", "position")
+SIM_CHUNK = 256  # arm control-steps per call of a simulator case: 256 // B steps of B arms
 TRAIN_TRIALS = {1: 40, 32: 8}  # trials per lane and cycle of the training measurements
 TARGETS = (
     # (name, numerator key, denominator key, minimum ratio)
@@ -88,11 +92,29 @@ def _rate(step: Callable[[], int], seconds: float) -> float:
             return done / elapsed
 
 
+class _Replay:
+    """An agent for :func:`~armrl.train.loop.step_loop` that does not learn: it plays
+    pre-sampled actions ``(K, B, n)`` in turn, whatever it observes."""
+
+    def __init__(self, actions: np.ndarray) -> None:
+        self.actions, self.k = actions, 0
+
+    def act(self, obs: np.ndarray, greedy: bool = False, active: np.ndarray | None = None):
+        """The next ``(B, n)`` actions."""
+        action = self.actions[self.k % len(self.actions)]
+        self.k += 1
+        return action
+
+
 class _SimCase:
-    """``BatchSim.step`` of ``batch`` arms with restarts: arm control-steps per call.
+    """:func:`~armrl.train.loop.step_loop` of ``batch`` arms with restarts: arm
+    control-steps per call.
 
     ``control`` ``"torque"``: random torques in +-:data:`TORQUE_RANGE`; ``"position"``:
-    random position changes in +-``sim.max_position_change`` (the PD law of Eq. 7).
+    random position changes in +-``sim.max_position_change`` (the PD law of Eq. 7).  A call
+    runs :data:`SIM_CHUNK` ``// batch`` control steps of every lane (at least one): no lane
+    ends its trials (the target is never reached), and after the last step the loop's
+    ``on_step`` hook retires them all.
     """
 
     def __init__(self, scene: Scene, backend: str, batch: int, control: str = "torque") -> None:
@@ -102,17 +124,22 @@ class _SimCase:
         self.sampler.reset(np.arange(batch))
         rng = np.random.default_rng(1)
         bound = TORQUE_RANGE if control == "torque" else scene.config.sim.max_position_change
-        self.actions = rng.uniform(-bound, bound, (64, batch, sim.n))
-        self.k = 0
+        self.agent = _Replay(rng.uniform(-bound, bound, (64, batch, sim.n)))
+        self.chunk = max(1, SIM_CHUNK // batch)
+        self.trials = np.zeros(batch, dtype=np.int64)
         self.info = {"backend": backend, "control": control, "batch": batch}
 
     def __call__(self) -> int:
-        result = self.sim.step(self.actions[self.k % 64])
-        self.k += 1
-        done = result.terminated | result.truncated
-        if done.any():
-            self.sampler.reset(np.flatnonzero(done))
-        return self.sim.batch
+        active = np.ones(self.sim.batch, dtype=bool)
+        counts = np.zeros((self.sim.batch, 7))
+
+        def stop(trials: int, successes: int) -> None:
+            active[:] = False
+
+        never = np.iinfo(np.int64).max  # trials to end: the lanes run until stop
+        step_loop(self.sim, self.sampler, self.agent, active, self.trials, counts, never,
+                  on_step=stop, every=self.chunk)  # fmt: skip
+        return int(counts[:, 0].sum())
 
 
 class _TrainCase:
