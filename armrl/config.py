@@ -5,6 +5,10 @@ checks in ``metadata``.  :func:`from_table` builds one from a TOML table and
 raises an error naming the offending key (``sim.dt``) for unknown keys, wrong
 types and values out of range, so that a typo never passes silently.
 
+A field typed as a union of config dataclasses (the learner: AHC or Q) takes the one
+whose ``kind`` the table names, so a key that does not apply to that one is an unknown
+key like any other.
+
 Checks that relate several fields of one dataclass live in its ``__post_init__``,
 which raises :class:`~armrl.errors.ConfigError` with a message that starts with the
 field's own name (``sigma_min: ...``); :func:`from_table` puts the table's key in
@@ -74,6 +78,8 @@ def _coerce(value: Any, hint: Any, key: str, error: type[ValueError]) -> Any:
         args = [a for a in typing.get_args(hint) if a is not type(None)]
         if value is None:
             return None
+        if len(args) > 1 and all(dataclasses.is_dataclass(a) for a in args):
+            return from_table(_tagged(value, args, key, error), value, key, error)
         return _coerce(value, args[0], key, error)
     if hint is float or hint is int:
         return _check_number(value, key, hint, error)
@@ -100,6 +106,19 @@ def _coerce(value: Any, hint: Any, key: str, error: type[ValueError]) -> Any:
     if dataclasses.is_dataclass(hint):
         return from_table(hint, value, key, error)
     raise TypeError(f"unsupported config type {hint!r} for {key}")  # programming error
+
+
+def _tagged(value: Any, options: list[type], key: str, error: type[ValueError]) -> type:
+    """The dataclass among ``options`` whose ``kind`` default is the table's ``kind``: a
+    union of configs is told apart by that key (``[agent] kind = "q"``)."""
+    kinds = {f.default: cls for cls in options for f in dataclasses.fields(cls) if f.name == "kind"}
+    if not isinstance(value, dict):
+        raise error(f"{key}: expected a table, got {value!r}")
+    if "kind" not in value:
+        raise error(f"{key}.kind: required key is missing (one of {list(kinds)})")
+    if value["kind"] not in kinds:
+        raise error(f"{key}.kind: must be one of {list(kinds)}, got {value['kind']!r}")
+    return kinds[value["kind"]]
 
 
 def _check_range(value: Any, f: dataclasses.Field, key: str, error: type[ValueError]) -> None:

@@ -12,7 +12,7 @@ them share a cell) and controlled weights, rewards and terminal flags:
 * Eq. 3-4, Williams' actor: ``mu`` moves toward ``a`` when ``eps > 0`` and away
   when ``eps < 0``; ``sigma`` shrinks when ``|a - mu| < sigma`` and grows when
   ``|a - mu| > sigma`` (for ``eps > 0``), by exactly the characteristic
-  eligibilities; the ``sigma`` used stays within ``AgentConfig.sigma_bounds`` and
+  eligibilities; the ``sigma`` used stays within ``AHCConfig.sigma_bounds`` and
   pushes further outside a bound are suppressed.
 * Eq. 5, Q-learning: ``Q(x, a)`` moves by ``beta / T * (r + gamma max_l Q(y, l) -
   Q(x, a))`` per weight, only in the chosen action's CMAC of each joint, with
@@ -22,7 +22,8 @@ them share a cell) and controlled weights, rewards and terminal flags:
 * The ``active`` mask: inactive lanes neither draw (random stream unchanged) nor
   learn, and do not change what the active lanes do.
 * AHC's greedy action is ``mu`` and actions are not clipped by the agent.
-* :class:`AgentConfig` refuses contradictory values (an empty Q action set, ``q_init``
+* :class:`AHCConfig` and :class:`QConfig` refuse contradictory values (an empty Q action
+  set, ``q_init``
   low above high, a sigma floor above its cap) with a :class:`ConfigError` naming the
   key, prefixed with the table's (``agent.``) when built from a table.
 """
@@ -34,7 +35,9 @@ import pytest
 
 from armrl.config import from_table
 from armrl.errors import ConfigError
-from armrl.learn.agents import AgentConfig, AHCAgent, QAgent, make_agent
+from armrl.learn.agents import make_agent
+from armrl.learn.ahc import AHCAgent, AHCConfig
+from armrl.learn.q import QAgent, QConfig
 from armrl.learn.tiles import CMACConfig
 
 LOWER = np.array([-1.0, -1.0])
@@ -46,12 +49,12 @@ ACTIONS = (-1.0, 0.0, 1.0, 2.0)
 
 def ahc(lanes: int = 1, **kw) -> AHCAgent:
     kw = {"alpha": 0.1, "beta": 0.05, "sigma_start": 1.0, **kw}
-    return AHCAgent(AgentConfig(kind="ahc", cmac=TINY, **kw), LOWER, UPPER, np.arange(lanes))
+    return AHCAgent(AHCConfig(cmac=TINY, **kw), LOWER, UPPER, np.arange(lanes))
 
 
 def qagent(lanes: int = 1, **kw) -> QAgent:
     kw = {"beta": 0.5, "actions": ACTIONS, **kw}
-    return QAgent(AgentConfig(kind="q", cmac=TINY, **kw), LOWER, UPPER, np.arange(lanes))
+    return QAgent(QConfig(cmac=TINY, **kw), LOWER, UPPER, np.arange(lanes))
 
 
 def state(i1: int, i2: int, lanes: int = 1) -> np.ndarray:
@@ -204,9 +207,9 @@ def test_actor_step_direction_and_magnitude(reward):
 
 
 def test_sigma_bounds_default_and_override():
-    assert AgentConfig(sigma_start=0.2).sigma_bounds == pytest.approx((0.002, 0.2))
-    assert AgentConfig(sigma_start=10.0).sigma_bounds == pytest.approx((0.1, 10.0))
-    cfg = AgentConfig(sigma_start=0.2, sigma_min=0.05, sigma_max=0.5)
+    assert AHCConfig(sigma_start=0.2).sigma_bounds == pytest.approx((0.002, 0.2))
+    assert AHCConfig(sigma_start=10.0).sigma_bounds == pytest.approx((0.1, 10.0))
+    cfg = AHCConfig(sigma_start=0.2, sigma_min=0.05, sigma_max=0.5)
     assert cfg.sigma_bounds == (0.05, 0.5)
 
 
@@ -404,11 +407,9 @@ def test_inactive_lanes_neither_act_nor_learn(kind):
 
 
 def test_make_agent_and_state_roundtrip():
-    a = make_agent(AgentConfig(kind="q", actions=ACTIONS, cmac=TINY), LOWER, UPPER, np.arange(2))
+    a = make_agent(QConfig(actions=ACTIONS, cmac=TINY), LOWER, UPPER, np.arange(2))
     assert isinstance(a, QAgent)
-    b = make_agent(
-        AgentConfig(kind="q", actions=ACTIONS, cmac=TINY), LOWER, UPPER, np.arange(2) + 9
-    )
+    b = make_agent(QConfig(actions=ACTIONS, cmac=TINY), LOWER, UPPER, np.arange(2) + 9)
     assert not np.array_equal(a.weights, b.weights)
     b.load_state(a.state())
     for k, v in a.state().items():
@@ -416,14 +417,17 @@ def test_make_agent_and_state_roundtrip():
     with pytest.raises(ValueError, match="shape"):
         ahc(2).load_state(a.state())
     with pytest.raises(ConfigError, match="^actions: a Q agent"):
-        QAgent(AgentConfig(kind="q", cmac=TINY), LOWER, UPPER, np.arange(1))
+        QAgent(QConfig(cmac=TINY), LOWER, UPPER, np.arange(1))
 
 
 @pytest.mark.parametrize(
     "values, message",
     [
         ({"kind": "q"}, r"^actions: a Q agent \(kind = 'q'\) needs a non-empty action set"),
-        ({"q_init": (0.2, 0.1)}, r"^q_init: low must not exceed high, got \[0.2, 0.1\]"),
+        (
+            {"kind": "q", "actions": (0.0,), "q_init": (0.2, 0.1)},
+            r"^q_init: low must not exceed high, got \[0.2, 0.1\]",
+        ),
         ({"sigma_start": 1.0, "sigma_min": 0.5, "sigma_max": 0.2}, r"^sigma_min: .* 0.5 .* 0.2"),
         (
             {"sigma_start": 1.0, "sigma_min": 2.0},
@@ -433,13 +437,14 @@ def test_make_agent_and_state_roundtrip():
     ],
 )
 def test_agent_config_refuses_contradictory_values(values, message):
+    cls = QConfig if values.get("kind") == "q" else AHCConfig
     with pytest.raises(ConfigError, match=message):
-        AgentConfig(**values)
+        cls(**values)
     # from a table, the key is named in full
     with pytest.raises(ConfigError, match=r"^agent\." + message.removeprefix("^")):
-        from_table(AgentConfig, values, "agent")
+        from_table(cls, values, "agent")
 
 
 def test_agent_config_accepts_equal_bounds():
-    assert AgentConfig(sigma_start=1.0, sigma_min=0.3, sigma_max=0.3).sigma_bounds == (0.3, 0.3)
-    assert AgentConfig(kind="q", actions=(0.0,), q_init=(0.1, 0.1)).q_init == (0.1, 0.1)
+    assert AHCConfig(sigma_start=1.0, sigma_min=0.3, sigma_max=0.3).sigma_bounds == (0.3, 0.3)
+    assert QConfig(actions=(0.0,), q_init=(0.1, 0.1)).q_init == (0.1, 0.1)

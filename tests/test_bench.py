@@ -16,7 +16,7 @@ import math
 import pytest
 
 from armrl.cli import main
-from armrl.sim.batch import BACKENDS
+from armrl.sim import BACKENDS
 from armrl.tools import bench
 from armrl.train.presets import EXPERIMENTS
 from armrl.train.session import PROGRESS_STEPS

@@ -20,8 +20,10 @@ import numba as nb
 import numpy as np
 import pytest
 
-from armrl.learn.agents import Q_POS_ACTIONS, AgentConfig, AHCAgent, QAgent
-from armrl.learn.tiles import CMAC, CMACConfig, TileCoder, normal, seed_streams, uniform
+from armrl.learn.ahc import AHCAgent, AHCConfig
+from armrl.learn.q import Q_POS_ACTIONS, QAgent, QConfig
+from armrl.learn.streams import normal, seed_streams, uniform
+from armrl.learn.tiles import CMAC, CMACConfig, TileCoder
 
 # the packaged two-link arm's joint limits (armrl/data/urdf/two_link.urdf)
 LOWER = np.array([-2.8, -2.6])
@@ -192,8 +194,8 @@ def test_cmac_update_accumulates_like_add_at():
 # -- memory accounting -----------------------------------------------------------------------------
 def test_memory_bytes_are_the_arrays_per_lane():
     seeds = np.arange(3)
-    ahc = AHCAgent(AgentConfig(kind="ahc"), LOWER, UPPER, seeds)
-    q = QAgent(AgentConfig(kind="q", beta=0.5, actions=Q_POS_ACTIONS), LOWER, UPPER, seeds)
+    ahc = AHCAgent(AHCConfig(), LOWER, UPPER, seeds)
+    q = QAgent(QConfig(beta=0.5, actions=Q_POS_ACTIONS), LOWER, UPPER, seeds)
     size = ahc.coder.size
     for agent in (ahc, q):
         qu = agent.queue

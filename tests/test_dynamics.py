@@ -37,7 +37,7 @@ import pytest
 
 from armrl import Arm, load_arm
 from armrl.model.scene import scene_from_table
-from armrl.sim.batch import NONE, BatchSim
+from armrl.sim import NONE, BatchSim
 
 from chains import chain_urdf
 

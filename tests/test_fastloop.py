@@ -19,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from armrl.learn.agents import AgentConfig, QAgent, make_agent
+from armrl.learn.agents import make_agent
+from armrl.learn.q import QAgent, QConfig
 from armrl.learn.tiles import CMACConfig
 from armrl.model.scene import data_path, load_scene
 from armrl.train import fused as fastloop
@@ -206,7 +207,7 @@ def test_non_finite_actions_raise_in_the_fused_loop(paper_scene):
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 @pytest.mark.parametrize("joints", [1, 2, 3])
 def test_q_value_kernel_is_numpys_formula(dtype, joints):
-    config = AgentConfig(kind="q", actions=(-1.0, 0.0, 0.5, 1.0), cmac=CMACConfig(dtype=dtype))
+    config = QConfig(actions=(-1.0, 0.0, 0.5, 1.0), cmac=CMACConfig(dtype=dtype))
     lower, upper = np.full(joints, -2.0), np.full(joints, 2.0)
     agent = make_agent(config, lower, upper, np.arange(6))
     assert isinstance(agent, QAgent)
@@ -226,7 +227,8 @@ def test_q_value_kernel_is_numpys_formula(dtype, joints):
 def test_start_screening_equals_the_reference_checks(scene_name):
     """The planar screening of start states answers as coal and Pinocchio do, also next
     to contact and to the distance limit, where it defers to them."""
-    from armrl.sim.batch import BatchSim, _start_ok, _start_ok_reference
+    from armrl.sim import BatchSim
+    from armrl.sim.starts import _start_ok, _start_ok_reference
 
     scene = load_scene(data_path("scenes", f"{scene_name}.toml"))
     sim = BatchSim(scene, 1)
@@ -234,7 +236,7 @@ def test_start_screening_equals_the_reference_checks(scene_name):
     far = 2 * scene.config.goal.tolerance
     q = rng.uniform(arm.lower, arm.upper, (20000, arm.n_joints))
     # and pairs bisected onto contact (planar answer), moved by +-1e-9 .. 1e-3 rad
-    checker = sim._fast.checker
+    checker = sim.stepper.checker
     free, hit = q[:4000], q[4000:8000]
     keep = ~checker.any_collision(free) & checker.any_collision(hit)
     free, hit = free[keep][:300], hit[keep][:300]
@@ -246,6 +248,6 @@ def test_start_screening_equals_the_reference_checks(scene_name):
     offsets = rng.choice([-1e-3, -1e-6, -1e-9, 0.0, 1e-9, 1e-6, 1e-3], len(free))
     edge = free + np.clip(hi + offsets, 0, 1)[:, None] * (hit - free)
     q = np.ascontiguousarray(np.vstack([q, edge]))
-    ok, unsure = sim._fast.screen_starts(q, scene.goal, far, 1e-4)
+    ok, unsure = sim.stepper.screen_starts(q, scene.goal, far, 1e-4)
     assert unsure[-len(edge) :].mean() > 0.5  # the bisected ones are left to the reference
     np.testing.assert_array_equal(_start_ok(sim, q), _start_ok_reference(sim, q, far))

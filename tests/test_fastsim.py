@@ -38,7 +38,7 @@ from armrl.config import read_toml
 from armrl.errors import PlanarModelError
 from armrl.model.collision import CollisionChecker, Obstacle
 from armrl.model.scene import DEFAULT_SCENE, data_path, scene_from_table
-from armrl.sim.batch import (
+from armrl.sim import (
     BLOWUP,
     COLLISION,
     GOAL,
@@ -277,7 +277,7 @@ def test_unsupported_geometry_is_refused(tmp_path: Path, text: str, match: str) 
     BatchSim(scene, backend="pinocchio").step(np.zeros((1, 2)))
     with pytest.warns(RuntimeWarning, match=f"{match}.*simulated with Pinocchio and coal"):
         sim = BatchSim(scene)  # "auto" falls back to the reference
-    assert sim.backend == "pinocchio" and sim._fast is None
+    assert sim.backend == "pinocchio" and sim.stepper is None
     sim.step(np.zeros((1, 2)))
 
 
@@ -296,8 +296,8 @@ def test_train_runs_an_arm_with_box_links(tmp_path: Path, capsys) -> None:
 def test_backend_argument() -> None:
     scene = armrl.load_scene()
     assert BatchSim(scene).backend == "numba"  # "auto" takes numba where it can
-    assert BatchSim(scene)._fast is not None
-    assert BatchSim(scene, backend="pinocchio")._fast is None
+    assert BatchSim(scene).stepper is not None
+    assert BatchSim(scene, backend="pinocchio").stepper is None
     with pytest.raises(ValueError, match="backend"):
         BatchSim(scene, backend="bullet")
 
@@ -449,8 +449,8 @@ def compare_backends(scene: armrl.Scene, mode: str, batch: int, steps: int, seed
     rng = np.random.default_rng(seed)
     fast = BatchSim(scene, batch, mode, backend="numba")
     slow = BatchSim(scene, batch, mode, backend="pinocchio")
-    model = fast._fast.model
-    checker = fast._fast.checker
+    model = fast.stepper.model
+    checker = fast.stepper.checker
     arm = scene.arm
     n = arm.n_joints
 

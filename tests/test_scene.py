@@ -21,7 +21,7 @@ import tomli_w
 import armrl
 from armrl.config import read_toml
 from armrl.model.scene import DEFAULT_SCENE, data_path, scene_from_table
-from armrl.sim.batch import BatchSim, sample_starts
+from armrl.sim import BatchSim, sample_starts
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from design_scene import straight_path_collides  # noqa: E402

@@ -27,7 +27,7 @@ from gymnasium.utils.env_checker import check_env
 import armrl
 from armrl.config import read_toml
 from armrl.model.scene import DEFAULT_SCENE, data_path, scene_from_table
-from armrl.sim.batch import (
+from armrl.sim import (
     BLOWUP,
     COLLISION,
     EVENT_NAMES,

@@ -30,7 +30,8 @@ import numpy as np
 import pytest
 
 from armrl.cli import main
-from armrl.learn.agents import Q_POS_ACTIONS, make_agent
+from armrl.learn.agents import make_agent
+from armrl.learn.q import Q_POS_ACTIONS
 from armrl.model.scene import DEFAULT_SCENE, data_path, load_scene
 from armrl.train.checkpoint import check_finite
 from armrl.train.presets import EXPERIMENTS, preset
@@ -85,7 +86,9 @@ def test_presets_match_table1():
         if kind == "ahc":
             assert (a.alpha, a.sigma_start) == (0.1, sigma_start)
             assert a.sigma_bounds == pytest.approx((sigma_start / 100, sigma_start))
-            assert a.actions == ()
+            assert not hasattr(a, "actions")  # a Q setting: AHCConfig has no such key
+        else:
+            assert not hasattr(a, "alpha") and not hasattr(a, "sigma_start")
     # armrl's resolved presets differ from Table 1 only where docs/learning.md measured why
     assert preset("ahc-pos").agent.beta == 0.0005
     assert preset("ahc-tor").agent.sigma_start == 2.0

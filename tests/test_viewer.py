@@ -43,7 +43,7 @@ import armrl.viz.live as live_module
 from armrl.cli import main
 from armrl.model.scene import load_scene, scene_from_table
 from armrl.model.urdfgen import write_planar_arm
-from armrl.sim.batch import BatchSim
+from armrl.sim import BatchSim
 from armrl.train.presets import preset
 from armrl.train.trainer import Trainer
 from armrl.viz import Viewer, ViewerError
@@ -698,7 +698,7 @@ def test_live_frames_are_what_meshcat_would_send(tmp_path):
 
 
 def test_replay_records_greedy_trials(run_dir):
-    from armrl.sim.batch import EVENT_NAMES
+    from armrl.sim import EVENT_NAMES
     from armrl.train.runs import load_run
     from armrl.viz import record_trials
 

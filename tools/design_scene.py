@@ -17,7 +17,7 @@ import heapq
 import numpy as np
 
 from armrl.model.scene import load_scene
-from armrl.sim.batch import BatchSim, sample_starts
+from armrl.sim import BatchSim, sample_starts
 from armrl.tools.report import ik_solutions
 
 

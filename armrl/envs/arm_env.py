@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from armrl.model.scene import Scene, load_scene
-from armrl.sim.batch import EVENT_NAMES, BatchSim, sample_starts
+from armrl.sim import EVENT_NAMES, BatchSim, sample_starts
 
 
 class ArmEnv(gym.Env):

@@ -13,19 +13,17 @@ of those cells.
 The weight table is dense (``T * prod(tiles + 1)`` weights), so indices are
 exact and deterministic.  Kernels are compiled with numba and loop over lanes
 inside the kernel: one call moves the whole batch.
-
-Also here: a per-lane random stream (SplitMix64) used by the agents, so that
-each lane's draws depend only on its own state and never on the other lanes.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 
 from armrl.config import field
+from armrl.jit import kernel
 
 
 @dataclass(frozen=True)
@@ -44,6 +42,18 @@ class CMACConfig:
         choices=("float32", "float64"),
         doc="weight precision (sums and updates are computed in float64)",
     )
+
+
+class Coding(NamedTuple):
+    """A :class:`TileCoder` as the kernels take it (:func:`tile_lane`)."""
+
+    lower: np.ndarray  # (d,) float64: the box's lower corner
+    inv_width: np.ndarray  # (d,) float64: cells per unit of each dimension
+    tiles: np.ndarray  # (d,) int64: cells per dimension per tiling
+    offsets: np.ndarray  # (T, d) float64: each tiling's shift, in cells
+    strides: np.ndarray  # (d,) int64: of the dense cell index
+    per_tiling: int  # weights per tiling
+    hashed: bool  # cells hashed into ``per_tiling`` weights
 
 
 class TileCoder:
@@ -123,13 +133,12 @@ class TileCoder:
             raise ValueError(f"states must have shape (B, {self.dim}), got {x.shape}")
         if out is None:
             out = np.empty((x.shape[0], self.tilings), dtype=np.int64)
-        tile_indices(x, self.kernel_args(), out)
+        tile_indices(x, self.coding(), out)
         return out
 
-    def kernel_args(self) -> tuple:
-        """``(lower, inv_width, tiles, offsets, strides, per_tiling, hashed)``: the coder as
-        :func:`tile_lane` takes it."""
-        return (
+    def coding(self) -> Coding:
+        """The coder as the kernels take it, its arrays shared, not copied."""
+        return Coding(
             self.lower,
             self.inv_width,
             self.tiles,
@@ -140,11 +149,11 @@ class TileCoder:
         )
 
 
-@nb.njit(cache=True, inline="always")
+@kernel(inline="always")
 def tile_lane(x, b, coder, out):  # pragma: no cover
-    """Active cells ``out[b]`` ``(T,)`` of the state ``x[b]``; ``coder`` is
-    :meth:`TileCoder.kernel_args`."""
-    lower, inv_width, tiles, offsets, strides, per_tiling, hashed = coder
+    """Active cells ``out[b]`` ``(T,)`` of the state ``x[b]``; ``coder`` is a :class:`Coding`."""
+    lower, inv_width, tiles, offsets = coder.lower, coder.inv_width, coder.tiles, coder.offsets
+    strides, per_tiling, hashed = coder.strides, coder.per_tiling, coder.hashed
     for t in range(offsets.shape[0]):
         cell = 0
         for k in range(x.shape[1]):
@@ -162,14 +171,14 @@ def tile_lane(x, b, coder, out):  # pragma: no cover
         out[b, t] = t * per_tiling + cell
 
 
-@nb.njit(cache=True)
+@kernel
 def tile_indices(x, coder, out):  # pragma: no cover
     """Numba kernel behind :meth:`TileCoder.indices`: :func:`tile_lane` for every lane."""
     for b in range(x.shape[0]):
         tile_lane(x, b, coder, out)
 
 
-@nb.njit(cache=True)
+@kernel
 def cmac_values(w, idx, out):  # pragma: no cover
     """``out[b, c] = sum_t w[b, c, idx[b, t]]`` for weights ``(B, C, size)``."""
     for b in range(w.shape[0]):
@@ -180,7 +189,7 @@ def cmac_values(w, idx, out):  # pragma: no cover
             out[b, c] = s
 
 
-@nb.njit(cache=True)
+@kernel
 def cmac_update(w, idx, delta):  # pragma: no cover
     """``w[b, c, idx[b, t]] += delta[b, c]`` for every tiling ``t`` (cells of one state are
     distinct, one per tiling, so no update is lost)."""
@@ -230,53 +239,3 @@ class CMAC:
     def nbytes(self) -> int:
         """Bytes of weights per lane."""
         return self.weights[0].nbytes
-
-
-# -- per-lane random streams -----------------------------------------------------------------------
-def seed_streams(seeds: np.ndarray) -> np.ndarray:
-    """States ``(B,)`` uint64 of independent SplitMix64 streams, one per seed.
-
-    The seed is hashed into the starting state by the SplitMix64 output function (twice; a
-    bijection, so distinct seeds give distinct streams).  A state linear in the seed would not
-    do: the stream of seed ``s + 1`` would be that of seed ``s`` shifted by one draw.
-    """
-    state = np.array(seeds, dtype=np.uint64).reshape(-1)
-    for _ in range(2):
-        state = _next_u64(state)
-    return state
-
-
-def _next_u64(state: np.ndarray) -> np.ndarray:
-    out = np.empty(state.shape, dtype=np.uint64)
-    _splitmix_fill(state, out)
-    return out
-
-
-@nb.njit(cache=True)
-def _splitmix_fill(state, out):  # pragma: no cover
-    for b in range(state.shape[0]):
-        out[b] = splitmix64(state, b)
-
-
-@nb.njit(cache=True, inline="always")
-def splitmix64(state, b):  # pragma: no cover
-    """Advance lane ``b``'s SplitMix64 stream and return the next 64-bit value."""
-    state[b] = state[b] + np.uint64(0x9E3779B97F4A7C15)
-    z = state[b]
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
-
-
-@nb.njit(cache=True, inline="always")
-def uniform(state, b):  # pragma: no cover
-    """A float in [0, 1) from lane ``b``'s stream (53 random bits)."""
-    return (splitmix64(state, b) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-
-
-@nb.njit(cache=True, inline="always")
-def normal(state, b):  # pragma: no cover
-    """A standard normal deviate from lane ``b``'s stream (Box-Muller)."""
-    u1 = 1.0 - uniform(state, b)
-    u2 = uniform(state, b)
-    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)

@@ -32,60 +32,35 @@ Both torques are clipped to the URDF's effort limits (actuator saturation)
 and position actions to ``sim.max_position_change``; non-finite actions
 raise ``ValueError``.
 
-Rewards follow section 3 of the paper (:func:`reward`).
+The laws (Eq. 7, the events and the reward of section 3) are those of
+:mod:`armrl.sim.laws`, which both backends call.
 """
 
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 
-from armrl.errors import PlanarModelError, SceneError
+from armrl.errors import PlanarModelError
 from armrl.model.scene import Scene
+from armrl.sim import laws
+from armrl.sim.events import (
+    BLOWUP,
+    COLLISION,
+    MODES,
+    NONE,
+    StepResult,
+)
+from armrl.sim.planar import PlanarStepper
+from armrl.sim.step import SimArrays
 
-NONE, GOAL, COLLISION, JOINT_LIMIT, TIMEOUT, BLOWUP = range(6)
-EVENT_NAMES = (None, "goal", "collision", "joint_limit", "timeout", "blowup")
-MODES = ("torque", "position")
 BACKENDS = ("numba", "pinocchio")
 
 
-@dataclass
-class StepResult:
-    """What one control step of the batch produced; every array is ``(B,)``.
-
-    Attributes
-    ----------
-    reward
-        The reinforcement of section 3.
-    event
-        One of the event codes ``NONE, GOAL, COLLISION, JOINT_LIMIT, TIMEOUT, BLOWUP``.
-    terminated
-        The trial ended at the destination, in a collision or in a blow-up.
-    truncated
-        The trial reached ``sim.max_steps`` without ending.
-    hit_joint
-        Index of the joint whose link hit an obstacle or whose limit was hit (-1 otherwise).
-    hit_obstacle
-        Index of the obstacle hit (-1 otherwise).
-    """
-
-    reward: np.ndarray
-    event: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    hit_joint: np.ndarray
-    hit_obstacle: np.ndarray
-
-
 def reward(scene: Scene, event: np.ndarray, dq: np.ndarray, hit_joint: np.ndarray) -> np.ndarray:
-    """The reinforcement schedule of the paper's section 3, for a batch.
-
-    1. Destination reached: ``r = 0.5 + 0.5 * exp(-(|dtheta_1| + |dtheta_2| + ...))``.
-    2. Collision with an obstacle or a joint limit: ``r = -0.025 * |dtheta_i|`` of the link
-       ``i`` involved, but never below ``-0.30``.  A blow-up gets ``-0.30``.
-    3. Otherwise, if any ``|dtheta_i| > 10`` rad/s: ``r = -0.05``; else ``r = 0``.
+    """The reinforcement schedule of the paper's section 3 (:func:`armrl.sim.laws.reward`)
+    for a batch.
 
     Parameters
     ----------
@@ -98,14 +73,11 @@ def reward(scene: Scene, event: np.ndarray, dq: np.ndarray, hit_joint: np.ndarra
     hit_joint
         The joint involved in a collision, ``(B,)``.
     """
-    rc = scene.config.reward
-    speed = np.abs(dq)
-    r = np.where(speed.max(axis=1) > rc.speed_limit, rc.speed_penalty, 0.0)
-    r = np.where(event == GOAL, rc.goal + rc.goal_slow * np.exp(-speed.sum(axis=1)), r)
-    involved = np.take_along_axis(speed, np.maximum(hit_joint, 0)[:, None], axis=1)[:, 0]
-    crash = np.maximum(-rc.collision_gain * involved, rc.collision_floor)
-    r = np.where((event == COLLISION) | (event == JOINT_LIMIT), crash, r)
-    return np.where(event == BLOWUP, rc.collision_floor, r)
+    out = np.empty(len(event))
+    law = laws.reward_law(scene.config.reward)
+    laws.rewards(law, np.asarray(event, np.int64), np.ascontiguousarray(dq, float),
+                 np.asarray(hit_joint, np.int64), out)  # fmt: skip
+    return out
 
 
 class BatchSim:
@@ -136,6 +108,9 @@ class BatchSim:
         Control steps taken in each lane's current trial, ``(B,)``.
     backend
         The backend in use, ``"numba"`` or ``"pinocchio"``.
+    stepper
+        The compiled planar backend (:class:`~armrl.sim.planar.PlanarStepper`), or None
+        with the Pinocchio backend.
     end_q
         Joint angles in which each lane's last ended trial ended, ``(B, n)``: set by
         :meth:`step` (and the fused loop of :mod:`armrl.train.fused`) for the lanes whose
@@ -169,14 +144,11 @@ class BatchSim:
         self._limit = (
             scene.arm.effort if mode == "torque" else np.full(self.n, cfg.sim.max_position_change)
         )
-        self._fast, self.backend = None, "pinocchio"
+        self.stepper: PlanarStepper | None = None
+        self.backend = "pinocchio"
         if backend != "pinocchio":
-            from armrl.sim.planar import (
-                PlanarStepper,  # here: armrl.sim.planar imports armrl.sim.batch
-            )
-
             try:
-                self._fast, self.backend = PlanarStepper(scene, mode), "numba"
+                self.stepper, self.backend = PlanarStepper(scene, mode), "numba"
             except PlanarModelError as exc:
                 if backend == "numba":
                     raise PlanarModelError(f"{exc}: use backend='pinocchio' or 'auto'") from None
@@ -199,12 +171,12 @@ class BatchSim:
         """The paper's state ``x = [theta_1, dtheta_1, theta_2, dtheta_2, ...]``, ``(B, 2n)``."""
         return np.stack([self.q, self.dq], axis=2).reshape(self.batch, 2 * self.n)
 
-    def kernel_args(self) -> tuple[np.ndarray, ...]:
-        """``(q, dq, steps, bound, par, body, limits, cyl, obs)``: the state and the
-        numba backend's arrays, as :func:`armrl.sim.planar.step_lanes` takes them."""
-        if self._fast is None:
-            raise ValueError("kernel_args: only the numba backend has compiled kernels")
-        return (self.q, self.dq, self.steps, *self._fast.kernel_args())
+    def arrays(self) -> SimArrays:
+        """The state and the compiled backend's arrays as the kernels take them
+        (:func:`armrl.sim.step.step_lanes`), shared, not copied."""
+        if self.stepper is None:
+            raise ValueError("arrays: only the numba backend has compiled kernels")
+        return SimArrays(self.q, self.dq, self.steps, self.stepper.arrays)
 
     def end_effector(self) -> np.ndarray:
         """End-effector positions ``(B, 2)``."""
@@ -236,13 +208,13 @@ class BatchSim:
             validated and clipped as by :meth:`check_action` (the numba backend does both
             inside its kernel, on a copy).
         """
-        if self._fast is not None:
+        if self.stepper is not None:
             action = np.array(action, dtype=np.float64, order="C")  # a copy: clipped in place
             if action.shape != (self.batch, self.n):
                 raise ValueError(
                     f"action must have shape {(self.batch, self.n)}, got {action.shape}"
                 )
-            result = StepResult(*self._fast.step(self.q, self.dq, self.steps, action))
+            result = StepResult(*self.stepper.step(self.q, self.dq, self.steps, action))
         else:
             result = self._step_reference(action)
         ended = result.terminated | result.truncated
@@ -256,153 +228,43 @@ class BatchSim:
         dt, arm = cfg.sim.dt, self.arm
         alive = np.ones(self.batch, dtype=bool)
         event = np.zeros(self.batch, dtype=np.int64)
+        now = np.zeros(self.batch, dtype=np.int64)  # the events of one substep
         hit_joint = np.full(self.batch, -1, dtype=np.int64)
         hit_obstacle = np.full(self.batch, -1, dtype=np.int64)
         target = self.q + action if self.mode == "position" else None
         tau, ddq, effort = self._tau, self._ddq, arm.effort
         for _ in range(cfg.sim.substeps):
             if target is not None:
-                np.clip(
-                    cfg.pd.k1 * (target - self.q) - cfg.pd.k2 * self.dq, -effort, effort, out=tau
-                )
+                laws.pd_torques(cfg.pd.k1, cfg.pd.k2, target, self.q, self.dq, effort, tau)
             else:
                 tau[:] = action
             arm.aba_batch(self.q, self.dq, tau, ddq, self.threads)
             ddq *= (dt * alive)[:, None]
             self.dq += ddq
             self.q += (dt * alive)[:, None] * self.dq
-            bad = alive & ~(np.abs(self.dq) <= cfg.sim.max_speed).all(axis=1)
+            laws.substep_events(
+                self.q, self.dq, alive, arm.lower, arm.upper, cfg.sim.max_speed, now, hit_joint
+            )
+            bad = now == BLOWUP
             if bad.any():  # keep NaN out of the state and of the collision checker
                 self.q[bad] = np.clip(np.nan_to_num(self.q[bad]), arm.lower, arm.upper)
                 self.dq[bad] = 0.0
-            outside = alive & ~bad & ((self.q < arm.lower) | (self.q > arm.upper)).any(axis=1)
-            touch = alive & ~bad & ~outside & self.checker.any_collision(self.q)
-            if bad.any() or outside.any() or touch.any():
-                self._record(bad, outside, touch, event, hit_joint, hit_obstacle)
-                alive &= ~(bad | outside | touch)
+            touch = alive & (now == NONE) & self.checker.any_collision(self.q)
+            for lane in np.flatnonzero(touch):  # rare: event handling
+                now[lane] = COLLISION
+                hit_joint[lane], hit_obstacle[lane] = self.checker.first_contact(self.q[lane])
+            ended = now != NONE
+            if ended.any():
+                event[ended] = now[ended]
+                alive &= ~ended
                 if not alive.any():
                     break
         self.steps += 1
         reached = alive & (
             np.linalg.norm(self.end_effector() - self.scene.goal, axis=1) <= cfg.goal.tolerance
         )
-        event[reached] = GOAL
-        terminated = event != NONE
-        truncated = ~terminated & (self.steps >= cfg.sim.max_steps)
-        event[truncated] = TIMEOUT
+        terminated = np.empty(self.batch, dtype=bool)
+        truncated = np.empty(self.batch, dtype=bool)
+        laws.step_events(event, reached, self.steps, cfg.sim.max_steps, terminated, truncated)
         r = reward(self.scene, event, self.dq, hit_joint)
         return StepResult(r, event, terminated, truncated, hit_joint, hit_obstacle)
-
-    def _record(self, bad, outside, touch, event, hit_joint, hit_obstacle) -> None:
-        """Fill event codes and what was hit for lanes that just ended (rare: event handling)."""
-        event[bad] = BLOWUP
-        event[outside] = JOINT_LIMIT
-        past = (self.q < self.arm.lower) | (self.q > self.arm.upper)
-        hit_joint[outside] = np.argmax(past[outside], axis=1)
-        event[touch] = COLLISION
-        for lane in np.flatnonzero(touch):
-            hit_joint[lane], hit_obstacle[lane] = self.checker.first_contact(self.q[lane])
-
-
-SCREEN_BAND = 1e-4  # m: start screening leaves cases this close to a boundary to the reference
-
-
-def _start_ok(sim: BatchSim, q: np.ndarray) -> np.ndarray:
-    """Which configurations ``q`` ``(K, n)`` are valid starts: clear of the obstacles (coal,
-    :attr:`BatchSim.checker`) and with the end effector farther than twice the goal
-    tolerance from the destination (:meth:`armrl.model.arm.Arm.end_effector`).
-
-    With the numba backend the planar model answers first (:func:`armrl.sim.planar.screen_starts`)
-    and the reference checks run only on configurations within ``SCREEN_BAND`` of contact
-    or of the distance limit; the planar distances agree with coal's to 2.5e-6 m and its
-    end effector with Pinocchio's to 1e-12 m (``tests/test_fastsim.py``), so the answers
-    are the reference's, 15 times faster.
-    """
-    far = 2 * sim.scene.config.goal.tolerance
-    q = np.ascontiguousarray(q, dtype=float)
-    if sim._fast is not None:
-        ok, unsure = sim._fast.screen_starts(q, sim.scene.goal, far, SCREEN_BAND)
-        if unsure.any():
-            ok[unsure] = _start_ok_reference(sim, q[unsure], far)
-        return ok
-    return _start_ok_reference(sim, q, far)
-
-
-def _start_ok_reference(sim: BatchSim, q: np.ndarray, far: float) -> np.ndarray:
-    near = np.linalg.norm(sim.arm.end_effector(q) - sim.scene.goal, axis=1)
-    return ~sim.checker.any_collision(q) & (near > far)
-
-
-def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.ndarray:
-    """Draw ``count`` random collision-free configurations ``(count, n)`` from ``rng``.
-
-    Angles are uniform within the joint limits less ``sim.start_margin``; a draw is
-    rejected if the arm touches an obstacle or its end effector already lies within
-    twice the goal tolerance of the destination.
-
-    Raises
-    ------
-    armrl.SceneError
-        If 1000 rounds of draws find too few such configurations.
-    """
-    arm, cfg = sim.arm, sim.scene.config
-    lo, hi = arm.lower + cfg.sim.start_margin, arm.upper - cfg.sim.start_margin
-    out = np.empty((0, sim.n))
-    for _ in range(1000):
-        q = rng.uniform(lo, hi, size=(max(2 * count, 16), sim.n))
-        ok = _start_ok(sim, q)
-        out = np.concatenate([out, q[ok]])
-        if len(out) >= count:
-            return out[:count]
-    raise SceneError(
-        f"{sim.scene.path or 'scene'}: could not find collision-free start configurations "
-        "away from the destination: do the obstacles fill the workspace?"
-    )
-
-
-class StartSampler:
-    """Random starts for every lane, each lane drawing from its own generator.
-
-    Starts are drawn in blocks per lane, so a lane's sequence of starts depends
-    only on its own generator, never on the other lanes.
-
-    Parameters
-    ----------
-    sim
-        The batch the starts are for.
-    rngs
-        One generator per lane.
-    block
-        Starts drawn at once for a lane whose buffer ran out.
-    """
-
-    def __init__(self, sim: BatchSim, rngs: list[np.random.Generator], block: int = 64) -> None:
-        if len(rngs) != sim.batch:
-            raise ValueError(f"need {sim.batch} generators, got {len(rngs)}")
-        self.sim, self.rngs, self.block = sim, rngs, block
-        self._buf = np.zeros((sim.batch, block, sim.n))
-        self._pos = np.full(sim.batch, block)
-
-    def reset(self, lanes: np.ndarray) -> None:
-        """Put the lanes (indices) at new random starts, at rest."""
-        lanes = np.asarray(lanes, dtype=np.int64)
-        for lane in lanes[self._pos[lanes] >= self.block]:  # rare: one refill per block trials
-            self._buf[lane] = sample_starts(self.sim, self.rngs[lane], self.block)
-            self._pos[lane] = 0
-        self.sim.set_state(lanes, self._buf[lanes, self._pos[lanes]])
-        self._pos[lanes] += 1
-
-    def buffers(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(starts, position)``: the drawn starts ``(B, block, n)`` and each lane's next
-        unused one ``(B,)``, shared, not copied.  The kernels of :mod:`armrl.train.fused` take
-        starts from them exactly as :meth:`reset` does and leave the refills to it."""
-        return self._buf, self._pos
-
-    def state(self) -> dict[str, np.ndarray]:
-        """The buffers, for checkpoints."""
-        return {"buf": self._buf.copy(), "pos": self._pos.copy()}
-
-    def load_state(self, state: dict[str, np.ndarray]) -> None:
-        """Restore :meth:`state`."""
-        self._buf[...] = state["buf"]
-        self._pos[...] = state["pos"]

@@ -8,7 +8,7 @@ What is measured (all in this process, on this machine)
    control (the PD law of Eq. 7 at every substep) with pre-sampled random position
    changes (uniform in +-``sim.max_position_change``), driven by the reference loop
    :func:`armrl.train.loop.step_loop` (act, step, tally, and new random starts from a
-   :class:`~armrl.sim.batch.StartSampler` for the lanes whose trial ended, as in training)
+   :class:`~armrl.sim.starts.StartSampler` for the lanes whose trial ended, as in training)
    with an agent that plays the pre-sampled actions and does not learn.  Unit:
    *arm control-steps per second*, summed over the batch; one control step is
    ``sim.substeps`` integration steps of ``sim.dt`` with the joint-limit, collision and
@@ -59,7 +59,7 @@ import numpy as np
 
 from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
-from armrl.sim.batch import BACKENDS, BatchSim, StartSampler
+from armrl.sim import BACKENDS, BatchSim, StartSampler
 from armrl.train.loop import step_loop
 from armrl.train.presets import EXPERIMENTS, preset
 from armrl.train.session import PROGRESS_STEPS

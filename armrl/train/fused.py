@@ -6,8 +6,8 @@ calls from Python (observation, act, step, learn, tally, restarts), each a numba
 kernel or a numpy operation whose call overhead (1-20 microseconds) exceeds the
 work it does for a few lanes.  Here one kernel call runs every lane for many
 control steps.  Each step is the same sequence on the same arrays with the same
-per-lane kernels (:func:`armrl.learn.agents.ahc_act_lane`, :func:`armrl.learn.tiles.tile_lane`,
-:func:`armrl.sim.planar.step_lanes`, ...), so the results are bit for bit those of the
+per-lane kernels (:func:`armrl.learn.ahc.act_lane`, :func:`armrl.learn.tiles.tile_lane`,
+:func:`armrl.sim.step.step_lanes`, ...), so the results are bit for bit those of the
 Python loop (``tests/test_fastloop.py``):
 
 1. every active lane observes, codes its state and acts;
@@ -34,36 +34,32 @@ shows it.  Calls fewer than :data:`LANE_MAJOR_STEPS` steps apart (a live view th
 records step by step) run the lanes in lockstep instead, which saves the per-lane
 set-up; without a callback the budget is unlimited.  A lane also stops when it has
 done its trials, or when it needs a new start and has used up its block of starts:
-those are drawn by numpy generators, so :meth:`armrl.sim.batch.StartSampler.reset` refills
+those are drawn by numpy generators, so :meth:`armrl.sim.starts.StartSampler.reset` refills
 the block (once per 64 trials of a lane) and :func:`run_lanes` calls the kernel again.
 """
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
-from pathlib import Path
+from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 
-from armrl.learn import agents
-from armrl.learn import tiles as cmac
-from armrl.learn.agents import (
-    AHCAgent,
-    QAgent,
-    ahc_act_lane,
-    ahc_learn_lane,
-    ahc_value_lane,
-    q_act_lane,
-    q_learn_lane,
-    q_value_lane,
-)
+from armrl.jit import kernel
+from armrl.learn import ahc
+from armrl.learn import q as qlearn
+from armrl.learn.ahc import AHCAgent
+from armrl.learn.q import QAgent
 from armrl.learn.tiles import tile_lane
-from armrl.sim import batch as _sim
-from armrl.sim import planar as fastsim
-from armrl.sim.batch import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
-from armrl.sim.planar import check_actions, step_lanes, step_outputs, workspace
+from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
+from armrl.sim.step import (
+    StepOutputs,
+    Workspace,
+    check_actions,
+    step_lanes,
+    step_outputs,
+    workspace,
+)
 
 # counts[:, k] of a cycle, as armrl.train.loop.tally keeps them
 STEPS, SUCCESSES, COLLISIONS, JOINT_LIMITS, TIMEOUTS, BLOWUPS, COLLISION_REWARD = range(7)
@@ -72,7 +68,31 @@ STEPS, SUCCESSES, COLLISIONS, JOINT_LIMITS, TIMEOUTS, BLOWUPS, COLLISION_REWARD 
 LANE_MAJOR_STEPS = 2
 
 
-@nb.njit(cache=True, inline="always")
+class LoopState(NamedTuple):
+    """The loop's own arrays (see :func:`run_lanes`), shared with the caller."""
+
+    active: np.ndarray  # (B,) bool: lanes still running; cleared as lanes finish
+    pending: np.ndarray  # (B,) bool: lanes waiting for a new block of starts
+    trials: np.ndarray  # (B,) int64: trials ended
+    counts: np.ndarray  # (B, 7) float64: the cycle counters (tally_lane)
+    v_start: np.ndarray  # (B,): sums of the value at each new start (training)
+    target: int  # trials per lane
+    starts: np.ndarray  # (B, block, n): the pre-drawn starts
+    pos: np.ndarray  # (B,) int64: each lane's next unused start
+    end_q: np.ndarray  # (B, n): the state each lane's last trial ended in
+
+
+class Scratch(NamedTuple):
+    """What the kernels would otherwise allocate."""
+
+    x: np.ndarray  # (B, 2n): observations
+    action: np.ndarray  # (B, n): the simulator's actions
+    ws: Workspace
+    out: StepOutputs
+    running: np.ndarray  # (B,) bool: the lanes being stepped
+
+
+@kernel(inline="always")
 def tally_lane(b, event, reward, done, trials, counts):  # pragma: no cover
     """Add one control step of lane ``b`` (its ``event``, ``reward`` and whether the trial
     ended) to the cycle counters ``counts`` ``(B, 7)`` and ``trials`` ``(B,)``."""
@@ -90,7 +110,7 @@ def tally_lane(b, event, reward, done, trials, counts):  # pragma: no cover
             counts[b, BLOWUPS] += 1
 
 
-@nb.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _start_group(running, active, pending, left, first, last):  # pragma: no cover
     """Mark the lanes ``first..last - 1`` that step now (active, not waiting for starts,
     steps left in this chunk) in ``running``; True if there is one."""
@@ -101,17 +121,23 @@ def _start_group(running, active, pending, left, first, last):  # pragma: no cov
     return some
 
 
-@nb.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _group_views(q, dq, steps, action, running, out, first, last):  # pragma: no cover
-    """Views of lanes ``first..last - 1`` of the arrays :func:`armrl.sim.planar.step_lanes`
+    """Views of lanes ``first..last - 1`` of the arrays :func:`armrl.sim.step.step_lanes`
     loops over, so that it scans only those lanes."""
     views = (q[first:last], dq[first:last], steps[first:last], action[first:last])
-    outs = (out[0][first:last], out[1][first:last], out[2][first:last],
-            out[3][first:last], out[4][first:last], out[5][first:last])  # fmt: skip
+    outs = StepOutputs(
+        out.reward[first:last],
+        out.event[first:last],
+        out.terminated[first:last],
+        out.truncated[first:last],
+        out.hit_joint[first:last],
+        out.hit_obstacle[first:last],
+    )
     return views, running[first:last], outs
 
 
-@nb.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _to_go(active, left):  # pragma: no cover
     """The number of active lanes with steps left in this chunk."""
     count = 0
@@ -121,7 +147,7 @@ def _to_go(active, left):  # pragma: no cover
     return count
 
 
-@nb.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _observe(q, dq, b, x):  # pragma: no cover
     """``x[b] = [q_1, dq_1, q_2, dq_2, ...]``: :meth:`armrl.sim.batch.BatchSim.observation`."""
     for j in range(q.shape[1]):
@@ -129,18 +155,18 @@ def _observe(q, dq, b, x):  # pragma: no cover
         x[b, 2 * j + 1] = dq[b, j]
 
 
-@nb.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _end_step(b, done, out, loop, q, dq, steps):  # pragma: no cover
     """Tally lane ``b``'s step, keep the state in which its trial ended (``end_q``), retire
     the lane after its last trial, restart it after the end of a trial; True if it was
     put at a new start (``pending`` set instead when its block of starts is used up)."""
-    reward, event = out[0], out[1]
-    active, pending, trials, counts, v_start, target, starts, pos, end_q = loop
-    tally_lane(b, event[b], reward[b], done, trials, counts)
+    active, pending, trials, counts = loop.active, loop.pending, loop.trials, loop.counts
+    starts, pos, end_q = loop.starts, loop.pos, loop.end_q
+    tally_lane(b, out.event[b], out.reward[b], done, trials, counts)
     if done:
         for j in range(q.shape[1]):
             end_q[b, j] = q[b, j]
-    if trials[b] >= target:
+    if trials[b] >= loop.target:
         active[b] = False
         return False
     if not done:
@@ -156,20 +182,21 @@ def _end_step(b, done, out, loop, q, dq, steps):  # pragma: no cover
     return True
 
 
-@nb.njit(cache=True, _nrt=False)
-def ahc_steps(
-    sim, coder, agent, loop, scratch, learn, greedy, lane_major, left
+@kernel(inline="always")
+def _steps(
+    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left, act, update, value
 ):  # pragma: no cover
-    """Control steps of every active lane with AHC learners, each for at most ``left[b]``:
-    the actor's Gaussian actions, the TD error (Eq. 1) and the critic's and actor's
-    updates with eligibilities (Eq. 2-4), by :func:`armrl.learn.agents.ahc_act_lane` and
-    :func:`armrl.learn.agents.ahc_learn_lane`; the simulator's step with Eq. 7 for position
-    control (:func:`armrl.sim.planar.step_lanes`).
+    """The loop of both learners, inlined into :func:`ahc_steps` and :func:`q_steps`:
+    control steps of every active lane, each for at most ``left[b]``.
 
-    ``sim`` is :meth:`armrl.sim.batch.BatchSim.kernel_args`, ``coder``
-    :meth:`armrl.learn.tiles.TileCoder.kernel_args`, ``agent`` :meth:`AHCAgent.kernel_args` and
-    ``loop`` ``(active, pending, trials, counts, v_start, target, starts, pos, end_q)`` (see
-    :func:`run_lanes`) and ``scratch`` :func:`_scratch`.  ``learn``: train (else only
+    ``act(lanes, b, greedy, action)``, ``update(lanes, b, reward, terminal, done)`` and
+    ``value(lanes, idx, b)`` are the learner's per-lane kernels (``act_lane``,
+    ``learn_lane`` and ``value_lane`` of :mod:`armrl.learn.ahc` or :mod:`armrl.learn.q`),
+    acting at the cells in ``lanes.idx`` and learning towards those in ``lanes.idx_next``.
+
+    ``sim`` is :meth:`armrl.sim.BatchSim.arrays`, ``coder``
+    :meth:`armrl.learn.tiles.TileCoder.coding`, ``lanes`` the learner's ``lanes``, ``loop``
+    a :class:`LoopState` and ``scratch`` a :class:`Scratch`.  ``learn``: train (else only
     act, with ``greedy`` actions if asked).  ``left`` ``(B,)``: the steps each lane has
     left in the current chunk, counted down.  A lane goes on until it has done its
     trials, used up ``left[b]`` or needs new starts (``pending``).  ``lane_major``: run
@@ -178,13 +205,11 @@ def ahc_steps(
     the end every lane stands where lockstep would have put it.  Returns the number of
     active lanes with steps left (those waiting for new starts).
     """
-    q, dq, steps, bound, par, body, limits, cyl, obs = sim
-    w, idx, idx_next, v, a, mu, sigma, side, rng, q_idx, q_extra, q_len = agent[:12]
-    lo, hi, alpha, beta, gamma, lam = agent[12:]
-    active, pending, v_start = loop[0], loop[1], loop[4]
-    nb_lanes, n = q.shape
-    x, action, ws, out, qrow, prob, delta, running = scratch
-    terminated, truncated = out[2], out[3]
+    q, dq, steps = sim.q, sim.dq, sim.steps
+    active, pending, v_start = loop.active, loop.pending, loop.v_start
+    nb_lanes = q.shape[0]
+    x, action, ws, out, running = scratch
+    terminated, truncated = out.terminated, out.truncated
     for group in range(nb_lanes if lane_major else 1):
         first, last = (group, group + 1) if lane_major else (0, nb_lanes)
         (qv, dqv, sv, av), rv, outv = _group_views(q, dq, steps, action, running, out, first, last)
@@ -193,12 +218,10 @@ def ahc_steps(
             for b in range(first, last):
                 if running[b]:
                     _observe(q, dq, b, x)
-                    tile_lane(x, b, coder, idx)
-                    ahc_act_lane(w, idx, lo, hi, greedy, rng, v, a, mu, sigma, side, b)
-                    for j in range(n):
-                        action[b, j] = a[b, j]
+                    tile_lane(x, b, coder, lanes.idx)
+                    act(lanes, b, greedy, action)
             check_actions(av, rv)
-            step_lanes(qv, dqv, sv, av, rv, bound, par, body, limits, cyl, obs, ws, outv)
+            step_lanes(qv, dqv, sv, av, rv, sim.step, ws, outv)
             more = False
             for b in range(first, last):
                 if not running[b]:
@@ -206,149 +229,59 @@ def ahc_steps(
                 done = terminated[b] or truncated[b]
                 if learn:
                     _observe(q, dq, b, x)
-                    tile_lane(x, b, coder, idx_next)
-                    ahc_learn_lane(
-                        w,
-                        idx,
-                        idx_next,
-                        v,
-                        a,
-                        mu,
-                        sigma,
-                        side,
-                        out[0][b],
-                        terminated[b],
-                        done,
-                        q_idx,
-                        q_extra,
-                        q_len,
-                        alpha,
-                        beta,
-                        gamma,
-                        lam,
-                        b,
-                    )
+                    tile_lane(x, b, coder, lanes.idx_next)
+                    update(lanes, b, out.reward[b], terminated[b], done)
                 if _end_step(b, done, out, loop, q, dq, steps) and learn:
                     _observe(q, dq, b, x)
-                    tile_lane(x, b, coder, idx)
-                    v_start[b] += ahc_value_lane(w, idx, b)
+                    tile_lane(x, b, coder, lanes.idx)
+                    v_start[b] += value(lanes, lanes.idx, b)
                 left[b] -= 1
                 running[b] = active[b] and not pending[b] and left[b] > 0
                 more = more or running[b]
     return _to_go(active, left)
 
 
-@nb.njit(cache=True, _nrt=False)
-def q_steps(sim, coder, agent, loop, scratch, learn, greedy, lane_major, left):  # pragma: no cover
-    """:func:`ahc_steps` for Q learners: Boltzmann actions (Eq. 6) and the Q-learning
-    update (Eq. 5) with its queue of eligibilities, by :func:`armrl.learn.agents.q_act_lane`
-    and :func:`armrl.learn.agents.q_learn_lane`; ``agent`` is :meth:`QAgent.kernel_args`."""
-    q, dq, steps, bound, par, body, limits, cyl, obs = sim
-    w, idx, idx_next, choice, qsel, rng, actions, q_idx, q_act_, q_len = agent[:10]
-    temperature, beta, gamma, lam, nf = agent[10:]
-    active, pending, v_start = loop[0], loop[1], loop[4]
-    nb_lanes, n = q.shape
-    x, action, ws, out, qrow, prob, delta, running = scratch
-    terminated, truncated = out[2], out[3]
-    for group in range(nb_lanes if lane_major else 1):
-        first, last = (group, group + 1) if lane_major else (0, nb_lanes)
-        (qv, dqv, sv, av), rv, outv = _group_views(q, dq, steps, action, running, out, first, last)
-        more = _start_group(running, active, pending, left, first, last)
-        while more:
-            for b in range(first, last):
-                if running[b]:
-                    _observe(q, dq, b, x)
-                    tile_lane(x, b, coder, idx)
-                    q_act_lane(w, idx, temperature, greedy, rng, choice, qsel, qrow, prob, b)
-                    for j in range(n):
-                        action[b, j] = actions[choice[b, j]]
-            check_actions(av, rv)
-            step_lanes(qv, dqv, sv, av, rv, bound, par, body, limits, cyl, obs, ws, outv)
-            more = False
-            for b in range(first, last):
-                if not running[b]:
-                    continue
-                done = terminated[b] or truncated[b]
-                if learn:
-                    _observe(q, dq, b, x)
-                    tile_lane(x, b, coder, idx_next)
-                    q_learn_lane(
-                        w,
-                        idx,
-                        idx_next,
-                        choice,
-                        qsel,
-                        out[0][b],
-                        terminated[b],
-                        done,
-                        q_idx,
-                        q_act_,
-                        q_len,
-                        beta,
-                        gamma,
-                        lam,
-                        delta,
-                        qrow,
-                        b,
-                    )
-                if _end_step(b, done, out, loop, q, dq, steps) and learn:
-                    _observe(q, dq, b, x)
-                    tile_lane(x, b, coder, idx)
-                    v_start[b] += q_value_lane(w, idx, nf, b)
-                left[b] -= 1
-                running[b] = active[b] and not pending[b] and left[b] > 0
-                more = more or running[b]
-    return _to_go(active, left)
+@kernel(_nrt=False)
+def ahc_steps(
+    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left
+):  # pragma: no cover
+    """:func:`_steps` with AHC learners: the actor's Gaussian actions, the TD error (Eq. 1)
+    and the critic's and actor's updates with eligibilities (Eq. 2-4), by
+    :func:`armrl.learn.ahc.act_lane` and :func:`armrl.learn.ahc.learn_lane`; the
+    simulator's step with Eq. 7 for position control (:func:`armrl.sim.step.step_lanes`)."""
+    return _steps(
+        sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left,
+        ahc.act_lane, ahc.learn_lane, ahc.value_lane,
+    )  # fmt: skip
 
 
-def _scratch(sim: BatchSim, agent: AHCAgent | QAgent) -> tuple:
-    """``(x, action, workspace, step outputs, qrow, prob, delta, running)``: what the
-    kernels would otherwise allocate."""
+@kernel(_nrt=False)
+def q_steps(sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left):  # pragma: no cover
+    """:func:`_steps` with Q learners: Boltzmann actions (Eq. 6) and the Q-learning update
+    (Eq. 5) with its queue of eligibilities, by :func:`armrl.learn.q.act_lane` and
+    :func:`armrl.learn.q.learn_lane`."""
+    return _steps(
+        sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left,
+        qlearn.act_lane, qlearn.learn_lane, qlearn.value_lane,
+    )  # fmt: skip
+
+
+def _scratch(sim: BatchSim) -> Scratch:
+    """Fresh :class:`Scratch` for a batch."""
     b, n = sim.batch, sim.n
-    count = len(agent.actions) if isinstance(agent, QAgent) else 1
-    return (
-        np.empty((b, 2 * n)),  # observations
-        np.zeros((b, n)),  # actions
+    return Scratch(
+        np.empty((b, 2 * n)),
+        np.zeros((b, n)),
         workspace(n),
         step_outputs(b),
-        np.empty(count),  # Q values of one joint
-        np.empty(count),  # Boltzmann weights
-        np.empty((b, n)),  # TD errors (Q)
-        np.zeros(b, dtype=bool),  # the lanes being stepped
+        np.zeros(b, dtype=bool),
     )
-
-
-def _drop_stale_cache() -> None:
-    """Delete this module's numba cache if the modules its kernels inline have changed.
-
-    numba keys a cached function on its own source file only, but the kernels here are
-    compiled with code inlined from :mod:`armrl.learn.agents`, :mod:`armrl.learn.tiles`,
-    :mod:`armrl.sim.planar` and :mod:`armrl.sim.batch`: after an edit there, the cache would
-    silently run the old code.  A digest of those files is kept beside the cache.
-    """
-    try:
-        cache_dir = Path(ahc_steps._cache._cache_path)  # numba internals: best effort
-        digest = hashlib.sha256()
-        for module in (agents, cmac, fastsim, _sim):
-            digest.update(Path(module.__file__).read_bytes())
-        stamp = cache_dir / "fastloop.dependencies"
-        if stamp.is_file() and stamp.read_text() == digest.hexdigest():
-            return
-        for path in cache_dir.glob("fastloop.*.nb[ic]"):
-            path.unlink(missing_ok=True)
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(digest.hexdigest())
-    except (AttributeError, OSError):
-        pass
-
-
-_drop_stale_cache()
 
 
 def supported(sim: BatchSim, agent) -> bool:
     """Whether :func:`run_lanes` can run this simulator and agent (the numba backend and
     armrl's own learners); otherwise use :func:`armrl.train.loop.step_loop`."""
-    return sim._fast is not None and type(agent) in (AHCAgent, QAgent)
+    return sim.stepper is not None and type(agent) in (AHCAgent, QAgent)
 
 
 def run_lanes(
@@ -400,14 +333,13 @@ def run_lanes(
         return
     pending = np.zeros(sim.batch, dtype=bool)
     starts, pos = sampler.buffers()
-    loop = (active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
-    kernel = ahc_steps if isinstance(agent, AHCAgent) else q_steps
-    args = (sim.kernel_args(), agent.coder.kernel_args(), agent.kernel_args(), loop,
-            _scratch(sim, agent))  # fmt: skip
+    loop = LoopState(active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
+    steps = ahc_steps if isinstance(agent, AHCAgent) else q_steps
+    args = (sim.arrays(), agent.coder.coding(), agent.lanes, loop, _scratch(sim))
     chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
     left = np.full(sim.batch, chunk, dtype=np.int64)  # steps to the chunk's end, per lane
     while True:
-        to_go = kernel(*args, learn, greedy, chunk >= LANE_MAJOR_STEPS, left)
+        to_go = steps(*args, learn, greedy, chunk >= LANE_MAJOR_STEPS, left)
         if pending.any():
             lanes = np.flatnonzero(pending)
             pending[lanes] = False

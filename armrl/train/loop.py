@@ -10,15 +10,15 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import numba as nb
 import numpy as np
 
-from armrl.sim.batch import BatchSim, StartSampler, StepResult
+from armrl.jit import kernel
+from armrl.sim import BatchSim, StartSampler, StepResult
 from armrl.train import fused
 from armrl.train.fused import tally_lane
 
 
-@nb.njit(cache=True)
+@kernel
 def tally(event, reward, active, done, trials, counts):  # pragma: no cover
     """Add one control step of every active lane to its cycle counters.
 

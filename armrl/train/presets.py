@@ -11,7 +11,9 @@ from dataclasses import dataclass
 
 from armrl.config import field, from_table
 from armrl.errors import ConfigError
-from armrl.learn.agents import Q_POS_ACTIONS, Q_TOR_ACTIONS, AgentConfig
+from armrl.learn.agents import CONFIGS, AgentConfig
+from armrl.learn.ahc import AHCConfig
+from armrl.learn.q import Q_POS_ACTIONS, Q_TOR_ACTIONS
 
 EXPERIMENTS = ("ahc-pos", "ahc-tor", "q-pos", "q-tor")
 
@@ -48,7 +50,7 @@ class TrainConfig:
     threads: int = field(1, ge=1, le=64, doc="threads for Pinocchio's batched calls")
     scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
     urdf: str = field("", doc="URDF to use instead of the scene's")
-    agent: AgentConfig = field(AgentConfig())
+    agent: AgentConfig = field(AHCConfig(), doc="the learner: [agent] kind = 'ahc' or 'q'")
 
     def __post_init__(self) -> None:
         """The learner and the control mode must be the experiment's (Table 1)."""
@@ -80,7 +82,7 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
     values = dict(TABLE1[experiment])
     if not table1:
         values.update(DEVIATIONS.get(experiment, {}))
-    agent = AgentConfig(**values)
+    agent = CONFIGS[values["kind"]](**values)
     base = TrainConfig(experiment=experiment, control=CONTROL[experiment], agent=agent)
     return dataclasses.replace(base, **overrides)
 

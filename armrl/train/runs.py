@@ -36,7 +36,7 @@ from armrl.config import to_table
 from armrl.errors import ConfigError
 from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
-from armrl.sim.batch import sample_starts
+from armrl.sim import sample_starts
 from armrl.train.checkpoint import (
     NAME,
     CheckpointError,
@@ -169,7 +169,7 @@ def _resolved(trainer: Trainer) -> dict:
     per CMAC weight (Table 1's divided by the tilings), the bounds on sigma (AHC), the
     CMAC's layout and whether it is hashed."""
     agent, cfg = trainer.agent, trainer.config.agent
-    alpha, beta = agent.step_sizes
+    alpha, beta = agent.step_sizes if cfg.kind == "ahc" else (None, agent.step_size)
     out = {
         "beta_per_weight": beta,
         "tilings": agent.coder.tilings,

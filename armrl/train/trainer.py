@@ -29,7 +29,7 @@ import numpy as np
 
 from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
-from armrl.sim.batch import BatchSim, StartSampler
+from armrl.sim import BatchSim, StartSampler
 from armrl.train.loop import run_lanes
 from armrl.train.presets import TrainConfig
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from armrl.sim.batch import EVENT_NAMES, BatchSim, StartSampler, StepResult
+from armrl.sim import EVENT_NAMES, BatchSim, StartSampler, StepResult
 from armrl.train.loop import step_loop
 
 

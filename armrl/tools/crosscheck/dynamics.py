@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from armrl.model.scene import PDConfig, Scene
-from armrl.sim.batch import BLOWUP, COLLISION, JOINT_LIMIT, BatchSim
+from armrl.sim import BLOWUP, COLLISION, JOINT_LIMIT, BatchSim
 from armrl.tools.crosscheck.engines import Bullet, MuJoCo, dynamics_copy
 from armrl.tools.crosscheck.inputs import sample_q
 

@@ -1,0 +1,97 @@
+"""What the two learners share: their common settings, lanes, tile coder and saving.
+
+Every lane is the paper's sequential on-line algorithm with its own random stream
+(:mod:`armrl.learn.streams`); the kernels loop over lanes inside numba, so one call
+moves the batch and a lane's numbers do not depend on the lanes beside it.  Step sizes
+are per output: a CMAC with ``T`` tilings moves each active weight by ``alpha / T * ...``
+so that its output moves by ``alpha * ...``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from armrl.config import field
+from armrl.learn.streams import seed_streams
+from armrl.learn.tiles import CMACConfig, TileCoder
+from armrl.learn.traces import TraceQueue
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """The settings both learners have (Table 1's gamma and lambda, section 3's queue)."""
+
+    kind: str = field("ahc", choices=("ahc", "q"), doc="ahc (AHC-Williams) or q (Q-learning)")
+    gamma: float = field(0.95, ge=0.0, le=1.0, doc="discount factor, Eq. 1 and 5")
+    lam: float = field(0.5, ge=0.0, le=1.0, doc="trace decay lambda")
+    queue: int = field(5, ge=1, le=100, doc="states kept in the eligibility queue")
+    cmac: CMACConfig = field(CMACConfig())
+
+
+class Learner:
+    """A batch of ``B`` lanes of one learner on CMACs over an arm's state.
+
+    Parameters
+    ----------
+    config
+        The learner's settings.
+    lower, upper
+        Joint limits of the arm ``(n,)``: the angle range the tile coder covers.
+    seeds
+        One seed per lane ``(B,)``.
+
+    Attributes
+    ----------
+    coder
+        The tile coder over ``[theta_1, dtheta_1, ..., theta_n, dtheta_n]``.
+    rng
+        ``(B,)`` uint64: each lane's random stream.
+    idx, idx_next
+        ``(B, T)`` int64: the active cells of the state acted in and of the next state.
+    weights
+        The CMAC tables, ``(B, ...)``: laid out by each learner.
+    queue
+        The eligibility queue.
+    """
+
+    kind = ""
+
+    def __init__(
+        self, config: LearnerConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+    ) -> None:
+        self.config = config
+        self.lower, self.upper = np.asarray(lower), np.asarray(upper)
+        self.seeds = np.asarray(seeds)
+        self.n = len(lower)
+        self.batch = len(seeds)
+        self.coder = TileCoder.for_arm(lower, upper, config.cmac)
+        self.rng = seed_streams(np.asarray(seeds))
+        self.idx = np.zeros((self.batch, self.coder.tilings), dtype=np.int64)
+        self.idx_next = np.zeros_like(self.idx)
+        self.weights = np.zeros(0)
+        self.queue: TraceQueue
+
+    def mask(self, active: np.ndarray | None) -> np.ndarray:
+        """``active`` as a ``(B,)`` bool array; every lane when it is None."""
+        if active is None:
+            return np.ones(self.batch, dtype=bool)
+        return np.asarray(active, dtype=bool)
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes of one lane's learner: weight tables plus eligibility queue."""
+        return int(self.weights[0].nbytes + self.queue.nbytes)
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything that defines the learners, as arrays (for ``.npz`` files)."""
+        return {"weights": self.weights, "rng": self.rng, **self.queue.arrays()}
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore :meth:`state` (shapes must match)."""
+        for name, target in self.state().items():
+            value = np.asarray(state[name])
+            if value.shape != target.shape:
+                raise ValueError(f"{name}: shape {value.shape} does not match {target.shape}")
+            target[...] = value
