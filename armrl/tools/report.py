@@ -17,7 +17,8 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
 from armrl.model.scene import Scene  # noqa: E402
-from armrl.sim.batch import GOAL, BatchSim, sample_starts  # noqa: E402
+from armrl.sim.batch import GOAL, BatchSim, StartSampler, StepResult, sample_starts  # noqa: E402
+from armrl.train.loop import step_loop  # noqa: E402
 
 PAPER_TABLE2 = {  # final successes per 5000 trials, final average steps per trial
     "ahc-pos": (4720, 17.99),
@@ -164,22 +165,27 @@ def rollouts(
     """Greedy trajectories from ``starts``: per start the angles ``(steps + 1, n)``, and the
     event codes ``(K,)`` that ended them.
 
-    ``agent`` must have one lane per start (see :func:`armrl.learn.agents.select_lanes`).
+    One trial per lane of the reference loop :func:`armrl.train.loop.step_loop`, whose
+    ``on_transition`` hook records the angles after each step.  ``agent`` must have one
+    lane per start (see :func:`armrl.learn.agents.select_lanes`).
     """
-    sim = BatchSim(scene, len(starts), control)
-    sim.set_state(np.arange(len(starts)), starts)
+    lanes = len(starts)
+    sim = BatchSim(scene, lanes, control)
+    sim.set_state(np.arange(lanes), starts)
     paths = [[q.copy()] for q in sim.q]
-    alive = np.ones(len(starts), dtype=bool)
-    events = np.zeros(len(starts), dtype=int)
-    for _ in range(scene.config.sim.max_steps):
-        result = sim.step(agent.act(sim.observation(), greedy=True, active=alive))
-        for lane in np.flatnonzero(alive):
-            paths[lane].append(sim.q[lane].copy())
-        ended = alive & (result.terminated | result.truncated)
-        events[ended] = result.event[ended]
-        alive &= ~ended
-        if not alive.any():
-            break
+    events = np.zeros(lanes, dtype=int)
+
+    def record(result: StepResult, stepped: np.ndarray) -> None:
+        done = result.terminated | result.truncated
+        for lane in np.flatnonzero(stepped):
+            paths[lane].append((sim.end_q if done[lane] else sim.q)[lane].copy())
+        events[stepped & done] = result.event[stepped & done]
+
+    # one trial per lane (target 1): no lane is restarted, the sampler never draws
+    sampler = StartSampler(sim, [np.random.default_rng(lane) for lane in range(lanes)])
+    active, trials = np.ones(lanes, dtype=bool), np.zeros(lanes, dtype=np.int64)
+    step_loop(sim, sampler, agent, active, trials, np.zeros((lanes, 7)), 1, greedy=True,
+              on_transition=record)  # fmt: skip
     return [np.array(p) for p in paths], events
 
 
