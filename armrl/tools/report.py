@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
 from armrl.model.scene import Scene  # noqa: E402
-from armrl.sim.batch import GOAL, BatchSim, StartSampler, StepResult, sample_starts  # noqa: E402
+from armrl.sim import GOAL, BatchSim, StartSampler, StepResult, sample_starts  # noqa: E402
 from armrl.train.loop import step_loop  # noqa: E402
 
 PAPER_TABLE2 = {  # final successes per 5000 trials, final average steps per trial
