@@ -130,6 +130,7 @@ class _SimCase:
         self.info = {"backend": backend, "control": control, "batch": batch}
 
     def __call__(self) -> int:
+        """One chunk of control steps of every lane; the arm control-steps it took."""
         active = np.ones(self.sim.batch, dtype=bool)
         counts = np.zeros((self.sim.batch, 7))
 

@@ -108,9 +108,11 @@ class Driver(Results):
         self.slots = 1
 
     def run_dir(self, point: Point) -> Path:
+        """The point's run directory, in the format of ``armrl train``."""
         return self.out / point.id
 
     def best(self) -> tuple[str, float] | None:
+        """The finished point with the best seed-mean metric and that mean (None: none)."""
         done = [
             (pid, _mean(s, self.sweep.metric))
             for pid, s in self.states.items()
@@ -122,6 +124,8 @@ class Driver(Results):
         return min(done, key=lambda item: sign * item[1])
 
     def progress(self, point: Point, what: str, running: int) -> None:
+        """Log a line: the counts of points done, running, queued and failed, the best
+        point so far, and ``what`` happened to ``point``."""
         states = self.states.values()
         done = sum(s.status == "done" for s in states)
         failed = sum(s.status == "failed" for s in states)
@@ -138,6 +142,8 @@ class Driver(Results):
         )
 
     def finish(self, point: Point, running: int, skipped: bool = False) -> None:
+        """Record a finished point (``skipped``: finished by an earlier run) from its
+        ``metrics.csv``; log it and rewrite ``sweep.csv``."""
         from armrl.train.runs import read_metrics
 
         state = self.states[point.id]
@@ -154,6 +160,8 @@ class Driver(Results):
         self.write_csv()
 
     def fail(self, point: Point, exc: BaseException, running: int) -> None:
+        """Record a failed point (the traceback in its ``error.txt``); log it and rewrite
+        ``sweep.csv``."""
         cause = getattr(exc, "cause", None) or exc  # a RayTaskError wraps the task's exception
         short = f"{type(cause).__name__}: {cause}".splitlines()[0]
         state = self.states[point.id]
