@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from armrl.envs.arm_env import ArmEnv
+from armrl.envs import ArmEnv
 from armrl.errors import ConfigError, PlanarModelError, SceneError, URDFError
 from armrl.model.arm import Arm, load_arm
 from armrl.model.scene import Scene, load_scene

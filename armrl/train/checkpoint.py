@@ -33,6 +33,7 @@ import numpy as np
 
 from armrl.config import to_table
 from armrl.errors import ConfigError, TrainingError
+from armrl.train.presets import without_other_learner
 from armrl.train.trainer import METRIC_COLUMNS, Trainer
 
 FORMAT_VERSION = 2  # 2: the configuration table and the wall time are stored
@@ -182,7 +183,8 @@ def restore_checkpoint(run: Path, trainer: Trainer) -> float:
             raise CheckpointError(
                 f"{path}: format version {version}, this armrl reads version {FORMAT_VERSION}"
             )
-        diffs = config_differences(json.loads(str(arrays["config"])), to_table(trainer.config))
+        saved = without_other_learner(json.loads(str(arrays["config"])))
+        diffs = config_differences(saved, to_table(trainer.config))
         if diffs:
             raise CheckpointError(
                 f"{path}: was written for another configuration than this run's: "

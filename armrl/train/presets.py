@@ -90,12 +90,47 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
 def config_from_table(
     table: dict, experiment: str | None = None, table1: bool = False
 ) -> TrainConfig:
-    """A :class:`TrainConfig` from a TOML table, on top of the experiment's preset."""
+    """A :class:`TrainConfig` from a TOML table, on top of the experiment's preset.
+
+    Raises
+    ------
+    ConfigError
+        Naming the key, for every key :func:`armrl.config.from_table` refuses; an
+        ``[agent]`` key of the other learner (``agent.temperature`` for an AHC
+        experiment) is named as such.
+    """
     name = experiment or table.get("experiment", "ahc-pos")
     base = dataclasses.asdict(preset(name, table1=table1))
+    agent = table.get("agent")
+    if isinstance(agent, dict) and name in TABLE1:
+        kind = TABLE1[name]["kind"]
+        if agent.get("kind", kind) != kind:
+            raise ConfigError(f"agent.kind: experiment {name} uses {kind!r}, got {agent['kind']!r}")
+        own = {f.name for f in dataclasses.fields(CONFIGS[kind])}
+        for key in sorted(set(agent) - own):
+            for other, cls in CONFIGS.items():
+                if key in {f.name for f in dataclasses.fields(cls)}:
+                    raise ConfigError(
+                        f"agent.{key}: a setting of the {other!r} learner; {name} uses "
+                        f"{kind!r}, whose keys are {', '.join(sorted(own))}"
+                    )
     merged = _merge(base, table)
     merged["experiment"] = name
     return from_table(TrainConfig, merged)
+
+
+def without_other_learner(table: dict) -> dict:
+    """``table`` without the ``[agent]`` keys of the learner it does not use.
+
+    Runs and checkpoints written before each learner had its own config (armrl 0.1.0's
+    first layout) recorded both learners' keys in ``[agent]``; they load as they did.
+    """
+    agent = table.get("agent")
+    if not isinstance(agent, dict) or agent.get("kind") not in CONFIGS:
+        return table
+    own = {f.name for f in dataclasses.fields(CONFIGS[agent["kind"]])}
+    other = {f.name for cls in CONFIGS.values() for f in dataclasses.fields(cls)} - own
+    return {**table, "agent": {k: v for k, v in agent.items() if k not in other}}
 
 
 def _merge(base: dict, over: dict) -> dict:
