@@ -643,7 +643,9 @@ def test_frames_are_throttled_and_show_whole_trials(
         view.close()
     if honour:  # between frames it asks for the steps until the next frame is due
         assert calls < steps / 5, (calls, steps)
-        assert idle_calls <= 2 * (view.frames + 1), (idle_calls, view.frames)
+        # a frame skipped because the (real) server is behind ends an idle stretch too
+        due = view.frames + view.skipped
+        assert idle_calls <= 2 * (due + 1), (idle_calls, view.frames, view.skipped)
     # at most one frame per 1/fps, and per draw/budget when drawing is slow
     least_gap = max(1.0 / fps, draw / budget)
     assert 2 <= view.frames + view.skipped <= wall / least_gap + 1, (view.frames, wall)
