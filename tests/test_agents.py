@@ -448,3 +448,14 @@ def test_agent_config_refuses_contradictory_values(values, message):
 def test_agent_config_accepts_equal_bounds():
     assert AHCConfig(sigma_start=1.0, sigma_min=0.3, sigma_max=0.3).sigma_bounds == (0.3, 0.3)
     assert QConfig(actions=(0.0,), q_init=(0.1, 0.1)).q_init == (0.1, 0.1)
+
+
+@pytest.mark.parametrize("make", [ahc, qagent])
+def test_lane_values_are_that_lanes_value_in_every_state(make):
+    agent = make(lanes=3)
+    rng = np.random.default_rng(4)
+    agent.weights[...] = rng.normal(size=agent.weights.shape)
+    obs = rng.uniform(-1.2, 1.2, (9, 4))
+    for lane in range(3):
+        expected = [agent.value(np.tile(x, (3, 1)))[lane] for x in obs]
+        np.testing.assert_allclose(agent.lane_values(obs, lane), expected, rtol=1e-12)

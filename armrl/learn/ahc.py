@@ -67,110 +67,13 @@ class AHCLanes(NamedTuple):
     queue_idx: np.ndarray  # (B, K, T) int64
     queue_extra: np.ndarray  # (B, K, 3n): e_mu, e_sigma, side of each queued step
     queue_len: np.ndarray  # (B,) int64
+    td_error: np.ndarray  # (B,): the last TD errors (Eq. 1)
     sigma_lo: float
     sigma_hi: float
     alpha: float  # per weight: alpha / T
     beta: float  # per weight: beta / T
     gamma: float
     lam: float
-
-
-class AHCAgent(Learner):
-    """AHC critic with Williams' Gaussian actor; real-valued actions (AHC-POS, AHC-TOR).
-
-    Weights ``(B, 1 + 2n, size)``: CMAC 0 is the critic ``V``, CMACs ``1..n`` the
-    means ``mu_j`` (initially 0) and ``n+1..2n`` the deviations ``sigma_j``
-    (initially ``sigma_start``; the output used is kept within
-    :attr:`AHCConfig.sigma_bounds`).  Each joint's action is drawn from
-    ``N(mu_j(x), sigma_j(x))`` with no preset range.
-    """
-
-    kind = "ahc"
-
-    def __init__(
-        self, config: AHCConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
-    ) -> None:
-        super().__init__(config, lower, upper, seeds)
-        n, size, b = self.n, self.coder.size, self.batch
-        self.weights = np.zeros((b, 1 + 2 * n, size), dtype=config.cmac.dtype)
-        self.weights[:, 1 + n :] = config.sigma_start / self.coder.tilings
-        self.queue = TraceQueue(b, config.queue, self.coder.tilings, 3 * n, np.float64)
-        alpha, beta = self.step_sizes
-        self.lanes = AHCLanes(
-            self.weights,
-            self.idx,
-            self.idx_next,
-            np.zeros(b),
-            np.zeros((b, n)),
-            np.zeros((b, n)),
-            np.zeros((b, n)),
-            np.zeros((b, n)),
-            self.rng,
-            self.queue.idx,
-            self.queue.extra,
-            self.queue.length,
-            *config.sigma_bounds,
-            alpha,
-            beta,
-            config.gamma,
-            config.lam,
-        )
-
-    @property
-    def step_sizes(self) -> tuple[float, float]:
-        """``(alpha, beta)`` per weight: Table 1's values divided by the number of tilings."""
-        t = self.coder.tilings
-        return self.config.alpha / t, self.config.beta / t
-
-    def act(
-        self, obs: np.ndarray, greedy: bool = False, active: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Draw actions ``(B, n)`` from ``N(mu(x), sigma(x))`` (or ``mu`` when ``greedy``).
-
-        Lanes where ``active`` is false draw nothing and keep their random stream.
-        """
-        self.coder.indices(obs, self.idx)
-        act(self.lanes, greedy, self.mask(active))
-        return self.lanes.action.copy()
-
-    def learn(
-        self,
-        obs_next: np.ndarray,
-        reward: np.ndarray,
-        terminal: np.ndarray,
-        done: np.ndarray,
-        active: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Update critic and actor from the transition that followed :meth:`act`.
-
-        Eq. 1 gives the TD error ``eps = r + gamma * V(x_{t+1}) - V(x_t)`` (``V = 0``
-        after a terminal state).  Eq. 2 moves ``V`` and Eq. 4 moves ``mu`` and
-        ``sigma`` of every queued state by ``lambda^k`` times the step, with the
-        characteristic eligibilities of Eq. 3 as the actor's traces.
-
-        Returns
-        -------
-        numpy.ndarray
-            The TD errors ``(B,)``.
-        """
-        self.coder.indices(obs_next, self.idx_next)
-        eps = np.empty(self.batch)
-        learn(
-            self.lanes,
-            np.asarray(reward, float),
-            np.asarray(terminal, bool),
-            np.asarray(done, bool),
-            self.mask(active),
-            eps,
-        )
-        return eps
-
-    def value(self, obs: np.ndarray) -> np.ndarray:
-        """The critic ``V(x)`` for states ``(B, d)`` of each lane's own CMAC."""
-        idx = self.coder.indices(obs)
-        out = np.empty(self.batch)
-        values(self.lanes, idx, out)
-        return out
 
 
 @kernel(inline="always")
@@ -210,6 +113,7 @@ def learn_lane(lanes, b, reward, terminal, done):  # pragma: no cover
     if not terminal:
         v_next = value_lane(lanes, lanes.idx_next, b)
     eps = reward + lanes.gamma * v_next - lanes.value[b]  # Eq. 1
+    lanes.td_error[b] = eps
     push(queue_idx, queue_extra, queue_len, lanes.idx, b)
     for j in range(n):  # Eq. 3: characteristic eligibilities
         d = lanes.action[b, j] - mu[b, j]
@@ -248,19 +152,19 @@ def value_lane(lanes, idx, b):  # pragma: no cover
 
 
 @kernel
-def act(lanes, greedy, active):  # pragma: no cover
+def act(lanes, greedy, active, out):  # pragma: no cover
     """:func:`act_lane` for every active lane."""
     for b in range(lanes.weights.shape[0]):
         if active[b]:
-            act_lane(lanes, b, greedy, lanes.action)
+            act_lane(lanes, b, greedy, out)
 
 
 @kernel
-def learn(lanes, reward, terminal, done, active, eps_out):  # pragma: no cover
-    """:func:`learn_lane` for every active lane; the TD errors go to ``eps_out``."""
+def learn(lanes, reward, terminal, done, active):  # pragma: no cover
+    """:func:`learn_lane` for every active lane."""
     for b in range(lanes.weights.shape[0]):
         if active[b]:
-            eps_out[b] = learn_lane(lanes, b, reward[b], terminal[b], done[b])
+            learn_lane(lanes, b, reward[b], terminal[b], done[b])
 
 
 @kernel
@@ -268,3 +172,66 @@ def values(lanes, idx, out):  # pragma: no cover
     """:func:`value_lane` of every lane at the cells ``idx``: ``out`` ``(B,)``."""
     for b in range(lanes.weights.shape[0]):
         out[b] = value_lane(lanes, idx, b)
+
+
+class AHCAgent(Learner):
+    """AHC critic with Williams' Gaussian actor; real-valued actions (AHC-POS, AHC-TOR).
+
+    Weights ``(B, 1 + 2n, size)``: CMAC 0 is the critic ``V``, CMACs ``1..n`` the
+    means ``mu_j`` (initially 0) and ``n+1..2n`` the deviations ``sigma_j``
+    (initially ``sigma_start``; the output used is kept within
+    :attr:`AHCConfig.sigma_bounds`).  Each joint's action is drawn from
+    ``N(mu_j(x), sigma_j(x))`` (``mu_j`` when greedy) with no preset range.
+
+    :meth:`learn` computes the TD error of Eq. 1, ``eps = r + gamma * V(x_{t+1}) - V(x_t)``
+    (``V = 0`` after a terminal state); Eq. 2 moves ``V`` and Eq. 4 moves ``mu`` and
+    ``sigma`` of every queued state by ``lambda^k`` times the step, with the
+    characteristic eligibilities of Eq. 3 as the actor's traces.
+    """
+
+    kind = "ahc"
+    act_batch = staticmethod(act)
+    learn_batch = staticmethod(learn)
+    values_batch = staticmethod(values)
+
+    def __init__(
+        self, config: AHCConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+    ) -> None:
+        super().__init__(config, lower, upper, seeds)
+        n, size, b = self.n, self.coder.size, self.batch
+        self.weights = np.zeros((b, 1 + 2 * n, size), dtype=config.cmac.dtype)
+        self.weights[:, 1 + n :] = config.sigma_start / self.coder.tilings
+        self.queue = TraceQueue(b, config.queue, self.coder.tilings, 3 * n, np.float64)
+        alpha, beta = self.step_sizes
+        self.lanes = AHCLanes(
+            self.weights,
+            self.idx,
+            self.idx_next,
+            np.zeros(b),
+            np.zeros((b, n)),
+            np.zeros((b, n)),
+            np.zeros((b, n)),
+            np.zeros((b, n)),
+            self.rng,
+            self.queue.idx,
+            self.queue.extra,
+            self.queue.length,
+            np.zeros(b),
+            *config.sigma_bounds,
+            alpha,
+            beta,
+            config.gamma,
+            config.lam,
+        )
+
+    @property
+    def step_sizes(self) -> tuple[float, float]:
+        """``(alpha, beta)`` per weight: Table 1's values divided by the number of tilings."""
+        t = self.coder.tilings
+        return self.config.alpha / t, self.config.beta / t
+
+    def lane_values(self, obs: np.ndarray, lane: int) -> np.ndarray:
+        """Lane ``lane``'s critic ``V(x)`` in many states ``obs`` ``(K, 2n)``: ``(K,)``
+        (float64 sums of the tilings' weights)."""
+        idx = self.coder.indices(obs)
+        return self.weights[lane, 0][idx].astype(np.float64).sum(axis=1)

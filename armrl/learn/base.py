@@ -54,9 +54,17 @@ class Learner:
         The CMAC tables, ``(B, ...)``: laid out by each learner.
     queue
         The eligibility queue.
+    action
+        ``(B, n)``: the last actions.
+    lanes
+        The learner as its kernels take it (a named tuple of its arrays and constants).
     """
 
     kind = ""
+    # the learner's batch kernels (``act``, ``learn`` and ``values`` of its module)
+    act_batch: staticmethod
+    learn_batch: staticmethod
+    values_batch: staticmethod
 
     def __init__(
         self, config: LearnerConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
@@ -70,6 +78,7 @@ class Learner:
         self.rng = seed_streams(np.asarray(seeds))
         self.idx = np.zeros((self.batch, self.coder.tilings), dtype=np.int64)
         self.idx_next = np.zeros_like(self.idx)
+        self.action = np.zeros((self.batch, self.n))
         self.weights = np.zeros(0)
         self.queue: TraceQueue
 
@@ -78,6 +87,57 @@ class Learner:
         if active is None:
             return np.ones(self.batch, dtype=bool)
         return np.asarray(active, dtype=bool)
+
+    def act(
+        self, obs: np.ndarray, greedy: bool = False, active: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Each lane's action ``(B, n)`` in the states ``obs`` ``(B, 2n)``: explored (Eq. 3's
+        Gaussian, Eq. 6's Boltzmann choice) or, when ``greedy``, the best.
+
+        Lanes where ``active`` is false draw nothing and keep their random stream.
+        """
+        self.coder.indices(obs, self.idx)
+        self.act_batch(self.lanes, greedy, self.mask(active), self.action)
+        return self.action.copy()
+
+    def learn(
+        self,
+        obs_next: np.ndarray,
+        reward: np.ndarray,
+        terminal: np.ndarray,
+        done: np.ndarray,
+        active: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Learn from the transition that followed :meth:`act` (no bootstrap after a
+        ``terminal`` state; the trace queue is emptied when a trial is ``done``).
+
+        Returns
+        -------
+        numpy.ndarray
+            The TD errors of the active lanes: ``(B,)`` for AHC, ``(B, n)`` for Q.
+        """
+        self.coder.indices(obs_next, self.idx_next)
+        self.learn_batch(
+            self.lanes,
+            np.asarray(reward, float),
+            np.asarray(terminal, bool),
+            np.asarray(done, bool),
+            self.mask(active),
+        )
+        return self.lanes.td_error.copy()
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        """Each lane's state value ``(B,)`` in the states ``obs`` ``(B, 2n)``: the critic
+        ``V(x)`` (AHC) or ``max_l Q_j(x, l)`` averaged over joints (Q)."""
+        idx = self.coder.indices(obs)
+        out = np.empty(self.batch, dtype=self.value_dtype)
+        self.values_batch(self.lanes, idx, out)
+        return out
+
+    @property
+    def value_dtype(self) -> np.dtype:
+        """The precision of :meth:`value`."""
+        return np.dtype(np.float64)
 
     @property
     def memory_bytes(self) -> int:

@@ -56,7 +56,7 @@ class QLanes(NamedTuple):
     queue_idx: np.ndarray  # (B, K, T) int64
     queue_choice: np.ndarray  # (B, K, n) int64: each queued step's choices
     queue_len: np.ndarray  # (B,) int64
-    delta: np.ndarray  # (B, n): the last TD errors
+    td_error: np.ndarray  # (B, n): the last TD errors
     row: np.ndarray  # (A,) scratch: Q_j(x, l) of one joint
     prob: np.ndarray  # (A,) scratch: Boltzmann weights
     temperature: float
@@ -64,116 +64,6 @@ class QLanes(NamedTuple):
     gamma: float
     lam: float
     n_joints: float  # n, in the weights' precision (for the state value)
-
-
-class QAgent(Learner):
-    """Q-learning with Boltzmann exploration; discrete actions (Q-POS, Q-TOR).
-
-    Weights ``(B, n, size, A)``: for joint ``j`` and action ``l`` the CMAC
-    ``Q_j(x, l)``, initialised at random in ``q_init`` (Table 1, note b).  Each
-    joint draws its action from the Boltzmann distribution of Eq. 6 over its own
-    ``A`` values, with temperature ``tau``: ``P(l | x) = exp(Q_j(x, l) / tau) /
-    sum_m exp(Q_j(x, m) / tau)``; the paper writes ``tau = 1``.
-
-    Traces are not cut after exploratory actions (the paper updates "the
-    preceding state-action pairs" without exception): this is the naive Q(lambda).
-    """
-
-    kind = "q"
-
-    def __init__(
-        self, config: QConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
-    ) -> None:
-        super().__init__(config, lower, upper, seeds)
-        self.actions = np.asarray(config.actions, dtype=float)
-        n, size, count, b = self.n, self.coder.size, len(self.actions), self.batch
-        self.weights = np.empty((b, n, size, count), dtype=config.cmac.dtype)
-        lo, hi = config.q_init
-        for lane, seed in enumerate(np.asarray(seeds)):
-            init = np.random.default_rng([int(seed), 1]).uniform(lo, hi, self.weights.shape[1:])
-            self.weights[lane] = init / self.coder.tilings
-        self.queue = TraceQueue(b, config.queue, self.coder.tilings, n, np.int64)
-        self.lanes = QLanes(
-            self.weights,
-            self.idx,
-            self.idx_next,
-            np.zeros((b, n), dtype=np.int64),
-            np.zeros((b, n)),
-            self.rng,
-            self.actions,
-            self.queue.idx,
-            self.queue.extra,
-            self.queue.length,
-            np.zeros((b, n)),
-            np.empty(count),
-            np.empty(count),
-            config.temperature,
-            self.step_size,
-            config.gamma,
-            config.lam,
-            self.weights.dtype.type(n),
-        )
-        self._values = np.zeros((b, n))  # the kernel's copy of the chosen action values
-
-    @property
-    def step_size(self) -> float:
-        """``beta`` per weight: Table 1's value divided by the number of tilings."""
-        return self.config.beta / self.coder.tilings
-
-    def act(
-        self, obs: np.ndarray, greedy: bool = False, active: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Each joint's action ``(B, n)`` by Eq. 6 (or the best one when ``greedy``).
-
-        Lanes where ``active`` is false draw nothing and keep their random stream.
-        """
-        self.coder.indices(obs, self.idx)
-        act(self.lanes, greedy, self.mask(active), self._values)
-        return self.actions[self.lanes.choice]
-
-    def learn(
-        self,
-        obs_next: np.ndarray,
-        reward: np.ndarray,
-        terminal: np.ndarray,
-        done: np.ndarray,
-        active: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Eq. 5 for every joint's chosen action and the queued pairs before it.
-
-        ``delta_j = r + gamma * max_l Q_j(y, l) - Q_j(x, a_j)`` (no bootstrap after a
-        terminal state); the pair ``k`` steps back moves by ``beta * lambda^k * delta_j``.
-
-        Returns
-        -------
-        numpy.ndarray
-            The TD errors ``(B, n)`` (of the active lanes; the others' are undefined).
-        """
-        self.coder.indices(obs_next, self.idx_next)
-        learn(
-            self.lanes,
-            np.asarray(reward, float),
-            np.asarray(terminal, bool),
-            np.asarray(done, bool),
-            self.mask(active),
-        )
-        return self.lanes.delta.copy()
-
-    def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """``Q_j(x, l)`` for states ``(B, d)``: ``(B, n, A)``."""
-        idx = self.coder.indices(obs)
-        return self.weights[np.arange(self.batch)[:, None], :, idx].sum(axis=1)
-
-    def value(self, obs: np.ndarray) -> np.ndarray:
-        """``max_l Q_j(x, l)`` averaged over joints, ``(B,)``: the Q agent's state value.
-
-        In the weights' precision: ``q_values(obs).max(axis=2).mean(axis=1)`` computed
-        without numpy's temporaries (:func:`value_lane`, equal bit for bit).
-        """
-        idx = self.coder.indices(obs)
-        out = np.empty(self.batch, dtype=self.weights.dtype)
-        values(self.lanes, idx, out)
-        return out
 
 
 @kernel(inline="always")
@@ -235,9 +125,9 @@ def act_lane(lanes, b, greedy, out):  # pragma: no cover
 @kernel(inline="always")
 def learn_lane(lanes, b, reward, terminal, done):  # pragma: no cover
     """Eq. 5 with the trace queue for lane ``b`` (see :meth:`QAgent.learn`); ``reward``,
-    ``terminal`` and ``done`` are the lane's.  The TD errors go to ``lanes.delta[b]``;
+    ``terminal`` and ``done`` are the lane's.  The TD errors go to ``lanes.td_error[b]``;
     returns the first joint's."""
-    w, row, delta = lanes.weights, lanes.row, lanes.delta
+    w, row, delta = lanes.weights, lanes.row, lanes.td_error
     queue_idx, queue_choice, queue_len = lanes.queue_idx, lanes.queue_choice, lanes.queue_len
     n = w.shape[1]
     tilings = queue_idx.shape[2]
@@ -307,3 +197,82 @@ def values(lanes, idx, out):  # pragma: no cover
     """:func:`value_lane` of every lane at the cells ``idx``: ``out`` ``(B,)``."""
     for b in range(lanes.weights.shape[0]):
         out[b] = value_lane(lanes, idx, b)
+
+
+class QAgent(Learner):
+    """Q-learning with Boltzmann exploration; discrete actions (Q-POS, Q-TOR).
+
+    Weights ``(B, n, size, A)``: for joint ``j`` and action ``l`` the CMAC
+    ``Q_j(x, l)``, initialised at random in ``q_init`` (Table 1, note b).  Each
+    joint draws its action from the Boltzmann distribution of Eq. 6 over its own
+    ``A`` values, with temperature ``tau``: ``P(l | x) = exp(Q_j(x, l) / tau) /
+    sum_m exp(Q_j(x, m) / tau)``; the paper writes ``tau = 1``.
+
+    :meth:`learn` applies Eq. 5 to every joint's chosen action and the queued pairs
+    before it: ``delta_j = r + gamma * max_l Q_j(y, l) - Q_j(x, a_j)`` (no bootstrap after
+    a terminal state); the pair ``k`` steps back moves by ``beta * lambda^k * delta_j``.
+
+    Traces are not cut after exploratory actions (the paper updates "the
+    preceding state-action pairs" without exception): this is the naive Q(lambda).
+    """
+
+    kind = "q"
+    act_batch = staticmethod(act)
+    learn_batch = staticmethod(learn)
+    values_batch = staticmethod(values)
+
+    def __init__(
+        self, config: QConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+    ) -> None:
+        super().__init__(config, lower, upper, seeds)
+        self.actions = np.asarray(config.actions, dtype=float)
+        n, size, count, b = self.n, self.coder.size, len(self.actions), self.batch
+        self.weights = np.empty((b, n, size, count), dtype=config.cmac.dtype)
+        lo, hi = config.q_init
+        for lane, seed in enumerate(np.asarray(seeds)):
+            init = np.random.default_rng([int(seed), 1]).uniform(lo, hi, self.weights.shape[1:])
+            self.weights[lane] = init / self.coder.tilings
+        self.queue = TraceQueue(b, config.queue, self.coder.tilings, n, np.int64)
+        self.lanes = QLanes(
+            self.weights,
+            self.idx,
+            self.idx_next,
+            np.zeros((b, n), dtype=np.int64),
+            np.zeros((b, n)),
+            self.rng,
+            self.actions,
+            self.queue.idx,
+            self.queue.extra,
+            self.queue.length,
+            np.zeros((b, n)),
+            np.empty(count),
+            np.empty(count),
+            config.temperature,
+            self.step_size,
+            config.gamma,
+            config.lam,
+            self.weights.dtype.type(n),
+        )
+
+    @property
+    def step_size(self) -> float:
+        """``beta`` per weight: Table 1's value divided by the number of tilings."""
+        return self.config.beta / self.coder.tilings
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """``Q_j(x, l)`` for states ``(B, d)``: ``(B, n, A)``."""
+        idx = self.coder.indices(obs)
+        return self.weights[np.arange(self.batch)[:, None], :, idx].sum(axis=1)
+
+    @property
+    def value_dtype(self) -> np.dtype:
+        """:meth:`value` is in the weights' precision:
+        ``q_values(obs).max(axis=2).mean(axis=1)`` computed without numpy's temporaries
+        (:func:`value_lane`, equal bit for bit)."""
+        return self.weights.dtype
+
+    def lane_values(self, obs: np.ndarray, lane: int) -> np.ndarray:
+        """Lane ``lane``'s state value, ``max_l Q_j(x, l)`` averaged over joints, in many
+        states ``obs`` ``(K, 2n)``: ``(K,)``, in the weights' precision."""
+        idx = self.coder.indices(obs)
+        return self.weights[lane][:, idx].sum(axis=2).max(axis=2).mean(axis=0)

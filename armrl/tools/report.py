@@ -253,15 +253,15 @@ def ik_solutions(scene: Scene) -> np.ndarray:
 
 
 def value_surface(scene: Scene, agent, lane: int = 0, res: int = 61) -> dict[str, np.ndarray]:
-    """The critic ``V(theta_1, theta_2)`` at zero joint velocities on a grid (Figure 4)."""
+    """The state value ``V(theta_1, theta_2)`` of one lane at zero joint velocities on a
+    grid (Figure 4: the AHC critic)."""
     arm = scene.arm
     t1 = np.linspace(arm.lower[0], arm.upper[0], res)
     t2 = np.linspace(arm.lower[1], arm.upper[1], res)
     g1, g2 = np.meshgrid(t1, t2, indexing="ij")
     obs = np.zeros((res * res, 4))
     obs[:, 0], obs[:, 2] = g1.ravel(), g2.ravel()
-    idx = agent.coder.indices(obs)
-    v = agent.weights[lane, 0][idx].astype(np.float64).sum(axis=1)
+    v = agent.lane_values(obs, lane)
     return {"theta1": t1, "theta2": t2, "V": v.reshape(res, res)}
 
 
