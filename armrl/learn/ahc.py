@@ -18,7 +18,7 @@ import numpy as np
 from armrl.config import field
 from armrl.errors import ConfigError
 from armrl.jit import kernel
-from armrl.learn.base import Learner, LearnerConfig
+from armrl.learn.base import Learner, LearnerConfig, each_act, each_learn, each_value
 from armrl.learn.streams import normal
 from armrl.learn.traces import TraceQueue, push
 
@@ -154,24 +154,19 @@ def value_lane(lanes, idx, b):  # pragma: no cover
 @kernel
 def act(lanes, greedy, active, out):  # pragma: no cover
     """:func:`act_lane` for every active lane."""
-    for b in range(lanes.weights.shape[0]):
-        if active[b]:
-            act_lane(lanes, b, greedy, out)
+    each_act(lanes, greedy, active, out, act_lane)
 
 
 @kernel
 def learn(lanes, reward, terminal, done, active):  # pragma: no cover
     """:func:`learn_lane` for every active lane."""
-    for b in range(lanes.weights.shape[0]):
-        if active[b]:
-            learn_lane(lanes, b, reward[b], terminal[b], done[b])
+    each_learn(lanes, reward, terminal, done, active, learn_lane)
 
 
 @kernel
 def values(lanes, idx, out):  # pragma: no cover
     """:func:`value_lane` of every lane at the cells ``idx``: ``out`` ``(B,)``."""
-    for b in range(lanes.weights.shape[0]):
-        out[b] = value_lane(lanes, idx, b)
+    each_value(lanes, idx, out, value_lane)
 
 
 class AHCAgent(Learner):

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from armrl.config import field
+from armrl.jit import kernel
 from armrl.learn.streams import seed_streams
 from armrl.learn.tiles import CMACConfig, TileCoder
 from armrl.learn.traces import TraceQueue
@@ -155,3 +156,28 @@ class Learner:
             if value.shape != target.shape:
                 raise ValueError(f"{name}: shape {value.shape} does not match {target.shape}")
             target[...] = value
+
+
+# -- the batch kernels' loop over lanes, inlined into each learner's (numba specialises
+# them per learner, so the per-lane kernels are called directly)
+@kernel(inline="always")
+def each_act(lanes, greedy, active, out, act_lane):  # pragma: no cover
+    """``act_lane(lanes, b, greedy, out)`` for every active lane ``b``."""
+    for b in range(lanes.weights.shape[0]):
+        if active[b]:
+            act_lane(lanes, b, greedy, out)
+
+
+@kernel(inline="always")
+def each_learn(lanes, reward, terminal, done, active, learn_lane):  # pragma: no cover
+    """``learn_lane(lanes, b, reward[b], terminal[b], done[b])`` for every active lane."""
+    for b in range(lanes.weights.shape[0]):
+        if active[b]:
+            learn_lane(lanes, b, reward[b], terminal[b], done[b])
+
+
+@kernel(inline="always")
+def each_value(lanes, idx, out, value_lane):  # pragma: no cover
+    """``out[b] = value_lane(lanes, idx, b)`` for every lane."""
+    for b in range(lanes.weights.shape[0]):
+        out[b] = value_lane(lanes, idx, b)
