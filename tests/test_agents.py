@@ -37,7 +37,7 @@ from armrl.config import from_table
 from armrl.errors import ConfigError
 from armrl.learn.agents import make_agent
 from armrl.learn.ahc import AHCAgent, AHCConfig
-from armrl.learn.q import QAgent, QConfig
+from armrl.learn.qlearning import QAgent, QConfig
 from armrl.learn.tiles import CMACConfig
 
 LOWER = np.array([-1.0, -1.0])

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from armrl.learn.ahc import AHCAgent, AHCConfig
-from armrl.learn.q import Q_POS_ACTIONS, QAgent, QConfig
+from armrl.learn.qlearning import Q_POS_ACTIONS, QAgent, QConfig
 from armrl.learn.streams import normal, seed_streams, uniform
 from armrl.learn.tiles import CMAC, CMACConfig, TileCoder
 

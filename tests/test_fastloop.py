@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from armrl.learn.agents import make_agent
-from armrl.learn.q import QAgent, QConfig
+from armrl.learn.qlearning import QAgent, QConfig
 from armrl.learn.tiles import CMACConfig
 from armrl.model.scene import data_path, load_scene
 from armrl.train import fused as fastloop

@@ -13,7 +13,7 @@ from armrl.cli import main
 from armrl.config import to_table
 from armrl.errors import ConfigError
 from armrl.learn.ahc import AHCConfig
-from armrl.learn.q import QConfig
+from armrl.learn.qlearning import QConfig
 from armrl.tools.sweep import parse_sweep
 from armrl.train.presets import EXPERIMENTS, config_from_table, preset, without_other_learner
 

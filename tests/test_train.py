@@ -31,7 +31,7 @@ import pytest
 
 from armrl.cli import main
 from armrl.learn.agents import make_agent
-from armrl.learn.q import Q_POS_ACTIONS
+from armrl.learn.qlearning import Q_POS_ACTIONS
 from armrl.model.scene import DEFAULT_SCENE, data_path, load_scene
 from armrl.train.checkpoint import check_finite
 from armrl.train.presets import EXPERIMENTS, preset

@@ -3,7 +3,7 @@
 :class:`~armrl.learn.ahc.AHCAgent`
     Adaptive Heuristic Critic with Williams' Gaussian hill-climbing actor
     (section 2.1, Eq. 1-4): ``1 + 2n`` CMACs per lane (``V, mu_1, sigma_1, ...``).
-:class:`~armrl.learn.q.QAgent`
+:class:`~armrl.learn.qlearning.QAgent`
     Q-learning with Boltzmann exploration (section 2.2, Eq. 5-6): one CMAC per action
     per joint, ``11 n`` per lane; each joint picks its own action.
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from armrl.learn.ahc import AHCAgent, AHCConfig
-from armrl.learn.q import QAgent, QConfig
+from armrl.learn.qlearning import QAgent, QConfig
 
 AgentConfig = AHCConfig | QConfig
 Agent = AHCAgent | QAgent

@@ -46,10 +46,9 @@ from typing import NamedTuple
 import numpy as np
 
 from armrl.jit import kernel
-from armrl.learn import ahc
-from armrl.learn import q as qlearn
+from armrl.learn import ahc, qlearning
 from armrl.learn.ahc import AHCAgent
-from armrl.learn.q import QAgent
+from armrl.learn.qlearning import QAgent
 from armrl.learn.tiles import tile_lane
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
 from armrl.sim.step import (
@@ -191,7 +190,7 @@ def _steps(
 
     ``act(lanes, b, greedy, action)``, ``update(lanes, b, reward, terminal, done)`` and
     ``value(lanes, idx, b)`` are the learner's per-lane kernels (``act_lane``,
-    ``learn_lane`` and ``value_lane`` of :mod:`armrl.learn.ahc` or :mod:`armrl.learn.q`),
+    ``learn_lane`` and ``value_lane`` of :mod:`armrl.learn.ahc` or :mod:`armrl.learn.qlearning`),
     acting at the cells in ``lanes.idx`` and learning towards those in ``lanes.idx_next``.
 
     ``sim`` is :meth:`armrl.sim.BatchSim.arrays`, ``coder``
@@ -258,11 +257,11 @@ def ahc_steps(
 @kernel(_nrt=False)
 def q_steps(sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left):  # pragma: no cover
     """:func:`_steps` with Q learners: Boltzmann actions (Eq. 6) and the Q-learning update
-    (Eq. 5) with its queue of eligibilities, by :func:`armrl.learn.q.act_lane` and
-    :func:`armrl.learn.q.learn_lane`."""
+    (Eq. 5) with its queue of eligibilities, by :func:`armrl.learn.qlearning.act_lane` and
+    :func:`armrl.learn.qlearning.learn_lane`."""
     return _steps(
         sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left,
-        qlearn.act_lane, qlearn.learn_lane, qlearn.value_lane,
+        qlearning.act_lane, qlearning.learn_lane, qlearning.value_lane,
     )  # fmt: skip
 
 

@@ -13,7 +13,7 @@ from armrl.config import field, from_table
 from armrl.errors import ConfigError
 from armrl.learn.agents import CONFIGS, AgentConfig
 from armrl.learn.ahc import AHCConfig
-from armrl.learn.q import Q_POS_ACTIONS, Q_TOR_ACTIONS
+from armrl.learn.qlearning import Q_POS_ACTIONS, Q_TOR_ACTIONS
 
 EXPERIMENTS = ("ahc-pos", "ahc-tor", "q-pos", "q-tor")
 
