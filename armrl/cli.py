@@ -24,251 +24,42 @@ Commands
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import signal
 import sys
 import time
-import tomllib
 from pathlib import Path
 
-import numpy as np
-
 from armrl.errors import ConfigError, SceneError, TrainingError, URDFError
-from armrl.train.session import PROGRESS_STEPS
-
-
-def _override(table: dict, assignment: str) -> None:
-    """Apply ``key.sub=value`` (value parsed as TOML, else taken as a string)."""
-    key, sep, raw = assignment.partition("=")
-    if not sep or not key:
-        raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE")
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    parts = key.split(".")
-    node = table
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-        if not isinstance(node, dict):
-            raise ConfigError(f"--set {assignment!r}: {part} is not a table")
-    node[parts[-1]] = value
-
-
-def _train_config(args: argparse.Namespace):
-    from armrl.config import read_toml
-    from armrl.train.presets import config_from_table
-
-    table = read_toml(Path(args.config)) if args.config else {}
-    for name in ("cycles", "trials", "seeds", "seed", "threads"):
-        if getattr(args, name) is not None:
-            table[name] = getattr(args, name)
-    for name in ("scene", "urdf"):
-        if getattr(args, name):
-            table[name] = str(Path(getattr(args, name)).resolve())
-    for assignment in args.set or []:
-        _override(table, assignment)
-    return config_from_table(table, args.experiment, table1=args.table1)
-
-
-
-
-def _progress(trainer, started: float, every: int = 1, check=None, show_rate: bool = True):
-    """A progress line on a terminal: cycle, trials, successes so far, steps per second.
-
-    The callback is for ``trainer.run_cycle(on_step, every)``: one call per ``every``
-    control steps (the steps per second are only shown when that holds, i.e. without a
-    live view that changes the calls' spacing).  ``check`` is called first, every time.
-    """
-    cfg = trainer.config
-    total = cfg.trials * cfg.seeds
-    state = {"calls": 0, "steps": trainer.total_steps, "shown": 0.0}
-
-    def on_step(trials: int, successes: int) -> None:
-        if check is not None:
-            check()
-        state["calls"] += 1
-        now = time.perf_counter()
-        if now - state["shown"] < 0.2 or not sys.stderr.isatty():
-            return
-        state["shown"] = now
-        rate = ""
-        if show_rate:
-            steps = state["steps"] + state["calls"] * every * cfg.seeds
-            rate = f"  {steps / max(now - started, 1e-9):9.0f} steps/s"
-        sys.stderr.write(
-            f"\rcycle {trainer.cycle + 1}/{cfg.cycles}  trials {trials}/{total}  "
-            f"successes {successes}{rate}"
-        )
-        sys.stderr.flush()
-
-    return on_step
-
-
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, turned into an exception so that training stops between two steps."""
-
-
-class _StopRequests:
-    """SIGINT and SIGTERM handlers that only take note; :meth:`check` raises later, from
-    the training loop's callback, at a point where stopping is safe (a signal raised
-    inside numba's dispatch machinery can leave the process in a broken state)."""
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-        self._previous: dict[int, object] = {}
-
-    def __enter__(self) -> _StopRequests:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._previous[sig] = signal.signal(sig, self._note)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
-    def _note(self, signum, frame) -> None:
-        self.signal = signum
-
-    def check(self) -> None:
-        if self.signal == signal.SIGTERM:
-            raise _Terminated()
-        if self.signal == signal.SIGINT:
-            raise KeyboardInterrupt()
-
-
-# options of `armrl train` that a resumed run takes from its config.toml instead
-RESUME_FIXED = {
-    "experiment": "EXPERIMENT",
-    "trials": "--trials",
-    "seeds": "--seeds",
-    "seed": "--seed",
-    "threads": "--threads",
-    "scene": "--scene",
-    "urdf": "--urdf",
-    "config": "--config",
-    "table1": "--table1",
-    "set": "--set",
-    "out": "--out",
-    "force": "--force",
-}
-
-
-def _start_run(args: argparse.Namespace):
-    """The trainer, run directory and training wall time so far of ``armrl train``: a new
-    run, or one resumed from its checkpoint (from cycle 0 if it was stopped before one)."""
-    from armrl.train.runs import (
-        RUN_FILES,
-        clear_run,
-        make_trainer,
-        read_config,
-        resume_run,
-        write_config,
-    )
-    from armrl.train.trainer import default_out
-
-    if args.resume:
-        given = [
-            option
-            for name, option in RESUME_FIXED.items()
-            if getattr(args, name) is not None and getattr(args, name) is not False
-        ]
-        if given:
-            raise ConfigError(
-                f"--resume continues {args.resume} with its own config.toml: "
-                f"{', '.join(given)} cannot be given with it (only --cycles, to train on past "
-                "the planned number of cycles, and --view)"
-            )
-        out = Path(args.resume)
-        config = read_config(out)
-        if args.cycles is not None:  # train on past the planned number of cycles
-            config = dataclasses.replace(config, cycles=args.cycles)
-        trainer, wall = resume_run(out, config)
-        if trainer.cycle:
-            print(f"armrl train: resuming {out} after cycle {trainer.cycle} of {config.cycles}")
-        else:
-            print(f"armrl train: {out} stopped before its first checkpoint; starting at cycle 0")
-        return trainer, out, wall
-    if args.experiment is None:
-        raise ConfigError("armrl train: name an EXPERIMENT, or --resume a run directory")
-    config = _train_config(args)
-    out = Path(args.out) if args.out else default_out(config.experiment)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a directory")
-    if any((out / name).exists() for name in RUN_FILES) and not args.force:
-        raise ConfigError(
-            f"{out} already holds a run; use --resume to continue it or --force to overwrite it"
-        )
-    trainer = make_trainer(config)
-    if args.force and out.exists():
-        clear_run(out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_config(out, config)
-    print(
-        f"armrl train {config.experiment}: {config.seeds} seed(s) x {config.cycles} cycle(s) "
-        f"x {config.trials} trials -> {out}"
-    )
-    return trainer, out, 0.0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from armrl.train.runs import save_cycle, write_summary
+    from armrl.train.session import LiveView, TrainOptions, run_session, start_run
+    from armrl.train.trainer import Trainer
 
-    trainer, out, wall = _start_run(args)
-    config = trainer.config
-    stops = _StopRequests().__enter__()
-    view = None
-    in_cycle = False
-    try:
-        if args.view:
-            from armrl.viz import train_view
-
-            view = train_view(trainer, host=args.view_host)
-        started = time.perf_counter()
-        steps_before = trainer.total_steps
-        while trainer.cycle < config.cycles:
-            every = PROGRESS_STEPS if view is None else 1  # the live view says when it wants
-            on_step = _progress(trainer, started, every, stops.check, show_rate=view is None)
-            in_cycle = True
-            rows = trainer.run_cycle(on_step if view is None else view.callback(on_step), every)
-            save_cycle(out, trainer, wall + time.perf_counter() - started)
-            in_cycle = False
-            rate = (trainer.total_steps - steps_before) / (time.perf_counter() - started)
-            mean = {k: np.mean([r[k] for r in rows]) for k in rows[0] if k != "experiment"}
-            if sys.stderr.isatty():
-                sys.stderr.write("\r" + " " * 90 + "\r")
-            print(
-                f"cycle {trainer.cycle:4d}  successes {mean['successes']:8.1f}/{config.trials}  "
-                f"steps/trial {mean['mean_steps']:6.2f}  collisions {mean['collisions']:7.1f}  "
-                f"limits {mean['joint_limits']:7.1f}  V(start) {mean['v_start']:+.3f}  "
-                f"{rate:9.0f} steps/s",
-                flush=True,
-            )
-            stops.check()  # a signal that came after the cycle's last step: the cycle is kept
-    except KeyboardInterrupt as exc:
-        name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
-        when = f"during cycle {trainer.cycle + 1}" if in_cycle else f"after cycle {trainer.cycle}"
-        kept = (
-            f"the checkpoint after cycle {trainer.cycle} is kept"
-            if trainer.cycle
-            else "no cycle had ended, so there is no checkpoint yet"
-        )
-        print(
-            f"\narmrl train: stopped by {name} {when}; {kept}. Resume with:\n"
-            f"  armrl train --resume {out}",
-            file=sys.stderr,
-        )
-        return 143 if name == "SIGTERM" else 130
-    finally:
-        stops.__exit__()
-        if view is not None:
-            view.close()
-    summary = write_summary(out, trainer, wall + time.perf_counter() - started)
-    print(
-        f"done in {summary['wall_seconds']:.1f} s, {summary['steps_per_second']:.0f} steps/s, "
-        f"memory {summary['memory_bytes'] / 1024:.0f} KiB per agent; wrote {out}"
+    options = TrainOptions(
+        experiment=args.experiment,
+        resume=args.resume,
+        cycles=args.cycles,
+        trials=args.trials,
+        seeds=args.seeds,
+        seed=args.seed,
+        threads=args.threads,
+        scene=args.scene,
+        urdf=args.urdf,
+        config=args.config,
+        table1=args.table1,
+        set=args.set,
+        out=args.out,
+        force=args.force,
     )
-    return 0
+    trainer, out, wall = start_run(options)
+
+    # the viewer is armrl.viz's: the session opens it (and closes it) with its signal handlers on
+    def open_view(trainer: Trainer) -> LiveView | None:
+        from armrl.viz import train_view
+
+        return train_view(trainer, host=args.view_host)
+
+    return run_session(trainer, out, wall, open_view if args.view else None)
 
 
 def cmd_view(args: argparse.Namespace) -> int:
