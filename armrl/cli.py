@@ -24,6 +24,7 @@ Commands
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -35,22 +36,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from armrl.train.session import LiveView, TrainOptions, run_session, start_run
     from armrl.train.trainer import Trainer
 
-    options = TrainOptions(
-        experiment=args.experiment,
-        resume=args.resume,
-        cycles=args.cycles,
-        trials=args.trials,
-        seeds=args.seeds,
-        seed=args.seed,
-        threads=args.threads,
-        scene=args.scene,
-        urdf=args.urdf,
-        config=args.config,
-        table1=args.table1,
-        set=args.set,
-        out=args.out,
-        force=args.force,
-    )
+    names = [f.name for f in dataclasses.fields(TrainOptions)]
+    options = TrainOptions(**{name: getattr(args, name) for name in names})
     trainer, out, wall = start_run(options)
 
     # the viewer is armrl.viz's: the session opens it (and closes it) with its signal handlers on
@@ -421,36 +408,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--no-mujoco", action="store_true", help="skip MuJoCo even if installed")
-    p.add_argument(
-        "--accel-tol",
-        type=float,
-        default=tol.acceleration,
-        help=f"relative acceleration error (default {tol.acceleration:g})",
-    )
-    p.add_argument(
-        "--trajectory-tol",
-        type=float,
-        default=tol.trajectory,
-        help=f"|q| and |dq| divergence (default {tol.trajectory:g})",
-    )
-    p.add_argument(
-        "--horizon",
-        type=_positive(float),
-        default=tol.horizon,
-        help=f"seconds the trajectory tolerance covers (default {tol.horizon:g})",
-    )
-    p.add_argument(
-        "--collision-tol",
-        type=int,
-        default=tol.collisions,
-        help=f"contact disagreements (default {tol.collisions})",
-    )
-    p.add_argument(
-        "--distance-tol",
-        type=float,
-        default=tol.distance,
-        help=f"distance error of separated pairs in m (default {tol.distance:g})",
-    )
+    for flag, name, kind, what in (
+        ("--accel-tol", "acceleration", float, "relative acceleration error"),
+        ("--trajectory-tol", "trajectory", float, "|q| and |dq| divergence"),
+        ("--horizon", "horizon", _positive(float), "seconds the trajectory tolerance covers"),
+        ("--collision-tol", "collisions", int, "contact disagreements"),
+        ("--distance-tol", "distance", float, "distance error of separated pairs in m"),
+    ):
+        default = getattr(tol, name)
+        p.add_argument(flag, type=kind, default=default, help=f"{what} (default {default:g})")
     p.add_argument(
         "--perturb-mass",
         type=_positive(float),

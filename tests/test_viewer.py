@@ -717,3 +717,31 @@ def test_replay_records_greedy_trials(run_dir):
         assert a.q.shape[1] == scene.arm.n_joints
     with Viewer(scene) as viewer, pytest.raises(ValueError):
         viewer.animate([])
+
+
+def test_live_frames_of_an_arm_the_planar_model_does_not_take(tmp_path):
+    """Box links: the simulator steps the arm with Pinocchio, and the live view draws its
+    trail with Pinocchio's end effector instead of failing."""
+    from armrl.model.scene import data_path
+
+    urdf = data_path("urdf", "two_link.urdf")
+    old = '<geometry><cylinder radius="0.03" length="0.5"/></geometry>'
+    text = urdf.read_text()
+    assert old in text
+    path = tmp_path / "box.urdf"
+    path.write_text(text.replace(old, '<geometry><box size="0.5 0.06 0.06"/></geometry>'))
+    scene = load_scene(urdf=path)
+    with pytest.warns(RuntimeWarning, match="not a cylinder"):
+        assert BatchSim(scene).backend == "pinocchio"
+    with Viewer(scene) as viewer:
+        encoder = viewer.frame_encoder(11)
+        trail = np.random.default_rng(2).uniform(-1, 1, (10, 2))
+        kind, _, packed = encoder(trail[-1], trail)[-1]
+    import umsgpack
+
+    lowered = umsgpack.unpackb(packed)
+    ext = lowered["object"]["geometries"][0]["data"]["attributes"]["position"]["array"]
+    xyz = np.frombuffer(ext.data, dtype=np.float32).reshape(-1, 3)
+    tip = scene.arm.end_effector(trail)
+    assert kind == b"set_object"
+    np.testing.assert_allclose(xyz[0:-1:2, :2][:9], tip[:-1], atol=1e-6)

@@ -62,7 +62,7 @@ class ArmEnv(gym.Env):
     control
         ``"torque"`` or ``"position"``.
     render_mode
-        Only ``None`` is supported here; :mod:`armrl.viz.viewer` streams to a browser.
+        Only ``None`` is supported here; :mod:`armrl.viz` streams training to a browser.
     """
 
     metadata = {"render_modes": []}

@@ -9,9 +9,11 @@ so that its output moves by ``alpha * ...``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba.extending import overload
 
 from armrl.config import field
 from armrl.jit import kernel
@@ -62,10 +64,6 @@ class Learner:
     """
 
     kind = ""
-    # the learner's batch kernels (``act``, ``learn`` and ``values`` of its module)
-    act_batch: staticmethod
-    learn_batch: staticmethod
-    values_batch: staticmethod
 
     def __init__(
         self, config: LearnerConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
@@ -98,7 +96,7 @@ class Learner:
         Lanes where ``active`` is false draw nothing and keep their random stream.
         """
         self.coder.indices(obs, self.idx)
-        self.act_batch(self.lanes, greedy, self.mask(active), self.action)
+        act_batch(self.lanes, greedy, self.mask(active), self.action)
         return self.action.copy()
 
     def learn(
@@ -118,7 +116,7 @@ class Learner:
             The TD errors of the active lanes: ``(B,)`` for AHC, ``(B, n)`` for Q.
         """
         self.coder.indices(obs_next, self.idx_next)
-        self.learn_batch(
+        learn_batch(
             self.lanes,
             np.asarray(reward, float),
             np.asarray(terminal, bool),
@@ -132,7 +130,7 @@ class Learner:
         ``V(x)`` (AHC) or ``max_l Q_j(x, l)`` averaged over joints (Q)."""
         idx = self.coder.indices(obs)
         out = np.empty(self.batch, dtype=self.value_dtype)
-        self.values_batch(self.lanes, idx, out)
+        values_batch(self.lanes, idx, out)
         return out
 
     @property
@@ -158,26 +156,78 @@ class Learner:
             target[...] = value
 
 
-# -- the batch kernels' loop over lanes, inlined into each learner's (numba specialises
-# them per learner, so the per-lane kernels are called directly)
-@kernel(inline="always")
-def each_act(lanes, greedy, active, out, act_lane):  # pragma: no cover
-    """``act_lane(lanes, b, greedy, out)`` for every active lane ``b``."""
+# -- the learners' per-lane kernels, by the type of their lanes --------------------------------
+LANE_KERNELS: dict[type, tuple[Callable, Callable, Callable]] = {}
+
+
+def register(lanes_type: type, act_lane, learn_lane, value_lane) -> None:
+    """Plug a learner into the batch kernels below and the fused training loop
+    (:mod:`armrl.train.fused`): its per-lane kernels, for lanes of ``lanes_type``.
+
+    ``act_lane(lanes, b, greedy, out)`` acts at the cells ``lanes.idx[b]`` and writes the
+    action to ``out[b]``; ``learn_lane(lanes, b, reward, terminal, done)`` learns from
+    the transition to the cells ``lanes.idx_next[b]``; ``value_lane(lanes, idx, b)`` is
+    the state value at the cells ``idx[b]``.  numba resolves :func:`lane_act`,
+    :func:`lane_learn` and :func:`lane_value` to them when it compiles a caller, so the
+    calls cost nothing.
+    """
+    LANE_KERNELS[lanes_type] = (act_lane.py_func, learn_lane.py_func, value_lane.py_func)
+
+
+def _resolve(lanes, which: int):
+    """The registered kernel ``which`` for the numba type ``lanes`` (None: no such learner)."""
+    kernels = LANE_KERNELS.get(getattr(lanes, "instance_class", None))
+    return None if kernels is None else kernels[which]
+
+
+def lane_act(lanes, b, greedy, out):  # pragma: no cover
+    """Lane ``b`` acts (see :func:`register`); only callable from compiled code."""
+    raise TypeError("lane_act is resolved when a kernel is compiled")
+
+
+def lane_learn(lanes, b, reward, terminal, done):  # pragma: no cover
+    """Lane ``b`` learns (see :func:`register`); only callable from compiled code."""
+    raise TypeError("lane_learn is resolved when a kernel is compiled")
+
+
+def lane_value(lanes, idx, b):  # pragma: no cover
+    """Lane ``b``'s state value (see :func:`register`); only callable from compiled code."""
+    raise TypeError("lane_value is resolved when a kernel is compiled")
+
+
+@overload(lane_act, inline="always")
+def _lane_act(lanes, b, greedy, out):
+    return _resolve(lanes, 0)
+
+
+@overload(lane_learn, inline="always")
+def _lane_learn(lanes, b, reward, terminal, done):
+    return _resolve(lanes, 1)
+
+
+@overload(lane_value, inline="always")
+def _lane_value(lanes, idx, b):
+    return _resolve(lanes, 2)
+
+
+@kernel
+def act_batch(lanes, greedy, active, out):  # pragma: no cover
+    """:func:`lane_act` for every active lane."""
     for b in range(lanes.weights.shape[0]):
         if active[b]:
-            act_lane(lanes, b, greedy, out)
+            lane_act(lanes, b, greedy, out)
 
 
-@kernel(inline="always")
-def each_learn(lanes, reward, terminal, done, active, learn_lane):  # pragma: no cover
-    """``learn_lane(lanes, b, reward[b], terminal[b], done[b])`` for every active lane."""
+@kernel
+def learn_batch(lanes, reward, terminal, done, active):  # pragma: no cover
+    """:func:`lane_learn` for every active lane."""
     for b in range(lanes.weights.shape[0]):
         if active[b]:
-            learn_lane(lanes, b, reward[b], terminal[b], done[b])
+            lane_learn(lanes, b, reward[b], terminal[b], done[b])
 
 
-@kernel(inline="always")
-def each_value(lanes, idx, out, value_lane):  # pragma: no cover
-    """``out[b] = value_lane(lanes, idx, b)`` for every lane."""
+@kernel
+def values_batch(lanes, idx, out):  # pragma: no cover
+    """:func:`lane_value` of every lane at the cells ``idx``: ``out`` ``(B,)``."""
     for b in range(lanes.weights.shape[0]):
-        out[b] = value_lane(lanes, idx, b)
+        out[b] = lane_value(lanes, idx, b)

@@ -17,7 +17,7 @@ import numpy as np
 from armrl.config import field
 from armrl.errors import ConfigError
 from armrl.jit import kernel
-from armrl.learn.base import Learner, LearnerConfig, each_act, each_learn, each_value
+from armrl.learn.base import Learner, LearnerConfig, register
 from armrl.learn.streams import uniform
 from armrl.learn.traces import TraceQueue, push
 
@@ -176,22 +176,7 @@ def value_lane(lanes, idx, b):  # pragma: no cover
     return total / lanes.n_joints
 
 
-@kernel
-def act(lanes, greedy, active, out):  # pragma: no cover
-    """:func:`act_lane` for every active lane."""
-    each_act(lanes, greedy, active, out, act_lane)
-
-
-@kernel
-def learn(lanes, reward, terminal, done, active):  # pragma: no cover
-    """:func:`learn_lane` for every active lane."""
-    each_learn(lanes, reward, terminal, done, active, learn_lane)
-
-
-@kernel
-def values(lanes, idx, out):  # pragma: no cover
-    """:func:`value_lane` of every lane at the cells ``idx``: ``out`` ``(B,)``."""
-    each_value(lanes, idx, out, value_lane)
+register(QLanes, act_lane, learn_lane, value_lane)
 
 
 class QAgent(Learner):
@@ -212,9 +197,6 @@ class QAgent(Learner):
     """
 
     kind = "q"
-    act_batch = staticmethod(act)
-    learn_batch = staticmethod(learn)
-    values_batch = staticmethod(values)
 
     def __init__(
         self, config: QConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray

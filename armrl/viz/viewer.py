@@ -92,13 +92,18 @@ class _FrameEncoder:
         import umsgpack
         from meshcat.commands import SetObject
 
+        from armrl.errors import PlanarModelError
         from armrl.sim.planar import PlanarModel
 
         arm = viewer.arm
         self.z, self.pin = arm.plane_z, pin
         # the trail's end-effector positions by the simulator's planar model (exact, see
-        # armrl.sim.planar): a tenth of the cost of Arm.end_effector on a trial's states
-        self.planar = PlanarModel.from_arm(arm)
+        # armrl.sim.planar): a tenth of the cost of Arm.end_effector on a trial's states;
+        # arms the planar model does not take (box or sphere links) by Pinocchio's
+        try:
+            self.end_effector = PlanarModel.from_arm(arm).end_effector
+        except PlanarModelError:
+            self.end_effector = arm.end_effector
         self.model, self.data = arm.model, arm.model.createData()
         self.gmodel = arm.visual_model
         self.gdata = pin.GeometryData(self.gmodel)
@@ -147,7 +152,7 @@ class _FrameEncoder:
             matrix[:, 1:] = np.frombuffer(t.T.astype(">f8").tobytes(), np.uint8).reshape(16, 8)
             out.append((b"set_transform", path, head + matrix.tobytes()))
         xyz = self._xyz
-        points = self.planar.end_effector(trail_q)
+        points = self.end_effector(trail_q)
         xyz[:, :2] = points[np.minimum(self._index, len(points) - 1)]
         xyz[:, 2] = self.z
         path, before, after = self._trail
