@@ -37,7 +37,7 @@ config = preset("ahc-pos", trials=3, seeds=1)
 agent = dataclasses.replace(config.agent, cmac=CMACConfig(max_cells=64))  # hashed tilings
 trainer = Trainer(dataclasses.replace(config, agent=agent))
 trainer.run_cycle()  # the fused loop
-stats = fused.run_steps.stats
+stats = fused.ahc_steps.stats
 print(json.dumps({
     "hits": sum(stats.cache_hits.values()),
     "misses": sum(stats.cache_misses.values()),

@@ -161,15 +161,15 @@ LANE_KERNELS: dict[type, tuple[Callable, Callable, Callable]] = {}
 
 
 def register(lanes_type: type, act_lane, learn_lane, value_lane) -> None:
-    """Plug a learner into the batch kernels below and the fused training loop
-    (:mod:`armrl.train.fused`): its per-lane kernels, for lanes of ``lanes_type``.
+    """Plug a learner into the batch kernels below: its per-lane kernels, for lanes of
+    ``lanes_type`` (the fused training loop, :mod:`armrl.train.fused`, inlines them
+    through an entry point of its own per learner).
 
     ``act_lane(lanes, b, greedy, out)`` acts at the cells ``lanes.idx[b]`` and writes the
     action to ``out[b]``; ``learn_lane(lanes, b, reward, terminal, done)`` learns from
     the transition to the cells ``lanes.idx_next[b]``; ``value_lane(lanes, idx, b)`` is
     the state value at the cells ``idx[b]``.  numba resolves :func:`lane_act`,
-    :func:`lane_learn` and :func:`lane_value` to them when it compiles a caller, so the
-    calls cost nothing.
+    :func:`lane_learn` and :func:`lane_value` to them when it compiles a caller.
     """
     LANE_KERNELS[lanes_type] = (act_lane.py_func, learn_lane.py_func, value_lane.py_func)
 
@@ -195,17 +195,17 @@ def lane_value(lanes, idx, b):  # pragma: no cover
     raise TypeError("lane_value is resolved when a kernel is compiled")
 
 
-@overload(lane_act, inline="always")
+@overload(lane_act)
 def _lane_act(lanes, b, greedy, out):
     return _resolve(lanes, 0)
 
 
-@overload(lane_learn, inline="always")
+@overload(lane_learn)
 def _lane_learn(lanes, b, reward, terminal, done):
     return _resolve(lanes, 1)
 
 
-@overload(lane_value, inline="always")
+@overload(lane_value)
 def _lane_value(lanes, idx, b):
     return _resolve(lanes, 2)
 

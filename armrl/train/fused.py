@@ -6,9 +6,9 @@ calls from Python (observation, act, step, learn, tally, restarts), each a numba
 kernel or a numpy operation whose call overhead (1-20 microseconds) exceeds the
 work it does for a few lanes.  Here one kernel call runs every lane for many
 control steps.  Each step is the same sequence on the same arrays with the same
-per-lane kernels (the learner's through :func:`armrl.learn.base.lane_act`,
-:func:`armrl.learn.tiles.tile_lane`, :func:`armrl.sim.step.step_lanes`, ...), so the
-results are bit for bit those of the Python loop (``tests/test_fastloop.py``):
+per-lane kernels (:func:`armrl.learn.ahc.act_lane`, :func:`armrl.learn.tiles.tile_lane`,
+:func:`armrl.sim.step.step_lanes`, ...), so the results are bit for bit those of the
+Python loop (``tests/test_fastloop.py``):
 
 1. every active lane observes, codes its state and acts;
 2. the active lanes' actions are checked (``ValueError`` on NaN or infinity) and
@@ -46,7 +46,9 @@ from typing import NamedTuple
 import numpy as np
 
 from armrl.jit import kernel
-from armrl.learn.base import LANE_KERNELS, Learner, lane_act, lane_learn, lane_value
+from armrl.learn import ahc, qlearning
+from armrl.learn.ahc import AHCAgent
+from armrl.learn.qlearning import QAgent
 from armrl.learn.tiles import tile_lane
 from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
 from armrl.sim.step import (
@@ -179,19 +181,17 @@ def _end_step(b, done, out, loop, q, dq, steps):  # pragma: no cover
     return True
 
 
-@kernel(_nrt=False)
-def run_steps(
-    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left
+@kernel(inline="always")
+def _steps(
+    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left, act, update, value
 ):  # pragma: no cover
-    """Control steps of every active lane, each for at most ``left[b]``, for either learner.
+    """The loop of both learners, inlined into :func:`ahc_steps` and :func:`q_steps`:
+    control steps of every active lane, each for at most ``left[b]``.
 
-    The learner plugs in through :func:`armrl.learn.base.lane_act`,
-    :func:`~armrl.learn.base.lane_learn` and :func:`~armrl.learn.base.lane_value`, which
-    numba resolves by the type of ``lanes`` when it compiles this kernel: AHC's Gaussian
-    actions, TD error (Eq. 1) and updates of the critic and the actor (Eq. 2-4)
-    (:mod:`armrl.learn.ahc`), or Q-learning's Boltzmann actions (Eq. 6) and update (Eq. 5)
-    (:mod:`armrl.learn.qlearning`).  The simulator's step, with Eq. 7 for position
-    control, is :func:`armrl.sim.step.step_lanes`.
+    ``act(lanes, b, greedy, action)``, ``update(lanes, b, reward, terminal, done)`` and
+    ``value(lanes, idx, b)`` are the learner's per-lane kernels (``act_lane``,
+    ``learn_lane`` and ``value_lane`` of :mod:`armrl.learn.ahc` or :mod:`armrl.learn.qlearning`),
+    acting at the cells in ``lanes.idx`` and learning towards those in ``lanes.idx_next``.
 
     ``sim`` is :meth:`armrl.sim.BatchSim.arrays`, ``coder``
     :meth:`armrl.learn.tiles.TileCoder.coding`, ``lanes`` the learner's ``lanes``, ``loop``
@@ -218,7 +218,7 @@ def run_steps(
                 if running[b]:
                     _observe(q, dq, b, x)
                     tile_lane(x, b, coder, lanes.idx)
-                    lane_act(lanes, b, greedy, action)
+                    act(lanes, b, greedy, action)
             check_actions(av, rv)
             step_lanes(qv, dqv, sv, av, rv, sim.step, ws, outv)
             more = False
@@ -229,15 +229,44 @@ def run_steps(
                 if learn:
                     _observe(q, dq, b, x)
                     tile_lane(x, b, coder, lanes.idx_next)
-                    lane_learn(lanes, b, out.reward[b], terminated[b], done)
+                    update(lanes, b, out.reward[b], terminated[b], done)
                 if _end_step(b, done, out, loop, q, dq, steps) and learn:
                     _observe(q, dq, b, x)
                     tile_lane(x, b, coder, lanes.idx)
-                    v_start[b] += lane_value(lanes, lanes.idx, b)
+                    v_start[b] += value(lanes, lanes.idx, b)
                 left[b] -= 1
                 running[b] = active[b] and not pending[b] and left[b] > 0
                 more = more or running[b]
     return _to_go(active, left)
+
+
+# One entry point per learner, each passing its per-lane kernels into the inlined
+# skeleton: numba then inlines them too.  Resolving them by the lanes' type instead, as
+# armrl.learn.base does for the batch kernels, leaves them as calls (measured 3-5 % slower:
+# docs/performance.md); inlining such overloads made numba 0.68 miscompile this loop.
+@kernel(_nrt=False)
+def ahc_steps(
+    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left
+):  # pragma: no cover
+    """:func:`_steps` with AHC learners: the actor's Gaussian actions, the TD error (Eq. 1)
+    and the critic's and actor's updates with eligibilities (Eq. 2-4), by
+    :func:`armrl.learn.ahc.act_lane` and :func:`armrl.learn.ahc.learn_lane`; the
+    simulator's step with Eq. 7 for position control (:func:`armrl.sim.step.step_lanes`)."""
+    return _steps(
+        sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left,
+        ahc.act_lane, ahc.learn_lane, ahc.value_lane,
+    )  # fmt: skip
+
+
+@kernel(_nrt=False)
+def q_steps(sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left):  # pragma: no cover
+    """:func:`_steps` with Q learners: Boltzmann actions (Eq. 6) and the Q-learning update
+    (Eq. 5) with its queue of eligibilities, by :func:`armrl.learn.qlearning.act_lane` and
+    :func:`armrl.learn.qlearning.learn_lane`."""
+    return _steps(
+        sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left,
+        qlearning.act_lane, qlearning.learn_lane, qlearning.value_lane,
+    )  # fmt: skip
 
 
 def _scratch(sim: BatchSim) -> Scratch:
@@ -252,18 +281,16 @@ def _scratch(sim: BatchSim) -> Scratch:
     )
 
 
-def supported(sim: BatchSim, agent: object) -> bool:
+def supported(sim: BatchSim, agent) -> bool:
     """Whether :func:`run_lanes` can run this simulator and agent (the numba backend and
     armrl's own learners); otherwise use :func:`armrl.train.loop.step_loop`."""
-    return (
-        sim.stepper is not None and isinstance(agent, Learner) and type(agent.lanes) in LANE_KERNELS
-    )
+    return sim.stepper is not None and type(agent) in (AHCAgent, QAgent)
 
 
 def run_lanes(
     sim: BatchSim,
     sampler: StartSampler,
-    agent: Learner,
+    agent: AHCAgent | QAgent,
     active: np.ndarray,
     trials: np.ndarray,
     counts: np.ndarray,
@@ -310,11 +337,12 @@ def run_lanes(
     pending = np.zeros(sim.batch, dtype=bool)
     starts, pos = sampler.buffers()
     loop = LoopState(active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
+    steps = ahc_steps if isinstance(agent, AHCAgent) else q_steps
     args = (sim.arrays(), agent.coder.coding(), agent.lanes, loop, _scratch(sim))
     chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
     left = np.full(sim.batch, chunk, dtype=np.int64)  # steps to the chunk's end, per lane
     while True:
-        to_go = run_steps(*args, learn, greedy, chunk >= LANE_MAJOR_STEPS, left)
+        to_go = steps(*args, learn, greedy, chunk >= LANE_MAJOR_STEPS, left)
         if pending.any():
             lanes = np.flatnonzero(pending)
             pending[lanes] = False
