@@ -33,6 +33,7 @@ contacts) and :mod:`armrl.sim.step` (the control step).
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -259,6 +260,24 @@ class PlanarModel:
         return np.stack(out, axis=-3)
 
 
+_MODELS: weakref.WeakKeyDictionary[Arm, PlanarModel] = weakref.WeakKeyDictionary()
+
+
+def planar_model(arm: Arm) -> PlanarModel:
+    """The planar model of ``arm`` (:meth:`PlanarModel.from_arm`), made once per arm and
+    shared by every simulator and view of it.
+
+    Raises
+    ------
+    PlanarModelError
+        As :meth:`PlanarModel.from_arm`.
+    """
+    model = _MODELS.get(arm)
+    if model is None:
+        model = _MODELS[arm] = PlanarModel.from_arm(arm)
+    return model
+
+
 def pack_obstacles(obstacles: tuple[Obstacle, ...]) -> np.ndarray:
     """Obstacles as the C-contiguous ``(k, 9)`` array the kernels take."""
     out = np.zeros((len(obstacles), 9))
@@ -339,7 +358,7 @@ class PlanarStepper:
     """
 
     def __init__(self, scene, mode: str) -> None:
-        self.model = model = PlanarModel.from_arm(scene.arm)
+        self.model = model = planar_model(scene.arm)
         self.checker = PlanarChecker(model, scene.obstacles)
         cfg = scene.config
         params = StepParams(

@@ -93,15 +93,15 @@ class _FrameEncoder:
         from meshcat.commands import SetObject
 
         from armrl.errors import PlanarModelError
-        from armrl.sim.planar import PlanarModel
+        from armrl.sim.planar import planar_model
 
         arm = viewer.arm
         self.z, self.pin = arm.plane_z, pin
-        # the trail's end-effector positions by the simulator's planar model (exact, see
+        # the trail's end-effector positions by the simulator's own planar model (exact, see
         # armrl.sim.planar): a tenth of the cost of Arm.end_effector on a trial's states;
         # arms the planar model does not take (box or sphere links) by Pinocchio's
         try:
-            self.end_effector = PlanarModel.from_arm(arm).end_effector
+            self.end_effector = planar_model(arm).end_effector
         except PlanarModelError:
             self.end_effector = arm.end_effector
         self.model, self.data = arm.model, arm.model.createData()
