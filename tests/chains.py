@@ -2,8 +2,8 @@
 random obstacles around them (``random_obstacles``) and the exact planar distance of
 their links to obstacles (``exact_distances``).
 
-One generator serves ``tests/test_robot.py``, ``tests/test_dynamics.py`` and
-``tests/test_fastsim.py``: every oddity a test needs (centres of mass off the link axis,
+One generator serves ``tests/test_arm.py``, ``tests/test_dynamics.py`` and
+``tests/test_planar.py``: every oddity a test needs (centres of mass off the link axis,
 turned and raised joint origins, flipped axes, products of inertia, tilted inertial
 frames, massless flanges, a tip with mass, point masses, a y-up file, a world mount) is
 an explicit keyword.  Random arms draw their values in the test and pass them in, so
@@ -16,7 +16,7 @@ obstacle) pair is the planar signed distance between the link's rectangular foot
 a circle, the signed distance of its centre to the rectangle less the radius; for a
 box, vertex-to-edge distances when apart and the separating-axis overlap when they
 overlap.  It shares no code with coal or :mod:`armrl.sim.planar`, which
-``tests/test_collision.py`` and ``tests/test_fastsim.py`` hold against it.
+``tests/test_collision.py`` and ``tests/test_planar.py`` hold against it.
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ sweep over ``agent.temperature`` of an AHC experiment cannot run identical point
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -75,10 +76,18 @@ def test_sweeps_refuse_the_other_learners_keys():
 
 
 def test_runs_written_with_both_learners_keys_still_load():
-    """Run files of the first layout held both learners' keys in ``[agent]``."""
+    """Run files of the first layout held every key of both learners in ``[agent]``: they
+    load as run directories, ``--config`` files and sweep bases."""
     for name in EXPERIMENTS:
         table = to_table(preset(name))
         old = dict(table, agent={**table["agent"], "alpha": 0.1, "temperature": 0.01})
         old["agent"].update({"sigma_start": 0.1, "actions": [], "q_init": [0.0, 0.1]})
         old["agent"].update({k: v for k, v in table["agent"].items()})
-        assert config_from_table(without_other_learner(old)) == preset(name)
+        assert without_other_learner(old) == table
+        assert config_from_table(old) == preset(name)
+    committed = Path(__file__).resolve().parents[1] / "docs" / "reproduction" / "paper" / "runs"
+    for name in EXPERIMENTS:
+        path = committed / name / "config.toml"
+        assert "temperature" in path.read_text() and "sigma_start" in path.read_text()
+        assert config_from_table(tomllib.loads(path.read_text())).experiment == name
+        assert parse_sweep({"config": str(path), "seeds": 1}, committed / "sweep.toml").points

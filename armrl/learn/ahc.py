@@ -103,7 +103,7 @@ def act_lane(lanes, b, greedy, out):  # pragma: no cover
 @kernel(inline="always")
 def learn_lane(lanes, b, reward, terminal, done):  # pragma: no cover
     """Eq. 1-4 for lane ``b`` with its trace queue (see :meth:`AHCAgent.learn`); ``reward``,
-    ``terminal`` and ``done`` are the lane's.  Returns the TD error."""
+    ``terminal`` and ``done`` are the lane's.  The TD error goes to ``lanes.td_error[b]``."""
     w, mu, sigma = lanes.weights, lanes.mu, lanes.sigma
     queue_idx, queue_extra, queue_len = lanes.queue_idx, lanes.queue_extra, lanes.queue_len
     alpha, beta, lam = lanes.alpha, lanes.beta, lanes.lam
@@ -138,7 +138,6 @@ def learn_lane(lanes, b, reward, terminal, done):  # pragma: no cover
         decay *= lam
     if done:
         queue_len[b] = 0
-    return eps
 
 
 @kernel(inline="always")

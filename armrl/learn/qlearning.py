@@ -125,8 +125,7 @@ def act_lane(lanes, b, greedy, out):  # pragma: no cover
 @kernel(inline="always")
 def learn_lane(lanes, b, reward, terminal, done):  # pragma: no cover
     """Eq. 5 with the trace queue for lane ``b`` (see :meth:`QAgent.learn`); ``reward``,
-    ``terminal`` and ``done`` are the lane's.  The TD errors go to ``lanes.td_error[b]``;
-    returns the first joint's."""
+    ``terminal`` and ``done`` are the lane's.  The TD errors go to ``lanes.td_error[b]``."""
     w, row, delta = lanes.weights, lanes.row, lanes.td_error
     queue_idx, queue_choice, queue_len = lanes.queue_idx, lanes.queue_choice, lanes.queue_len
     n = w.shape[1]
@@ -150,7 +149,6 @@ def learn_lane(lanes, b, reward, terminal, done):  # pragma: no cover
         decay *= lanes.lam
     if done:
         queue_len[b] = 0
-    return delta[b, 0]
 
 
 @kernel(inline="always")

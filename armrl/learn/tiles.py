@@ -10,9 +10,11 @@ the box; states outside it fall into the edge cells.  A state activates exactly
 one cell in each tiling, and the CMAC's output is the sum of the ``T`` weights
 of those cells.
 
-The weight table is dense (``T * prod(tiles + 1)`` weights), so indices are
-exact and deterministic.  Kernels are compiled with numba and loop over lanes
-inside the kernel: one call moves the whole batch.
+The weight table is dense (``T * prod(tiles + 1)`` weights) unless a tiling has more
+than ``max_cells`` cells (arms of three or more links), which are then hashed into
+``max_cells`` weights; either way the indices are deterministic.  The learners hold
+their CMACs' weights (:mod:`armrl.learn.ahc`, :mod:`armrl.learn.qlearning`) and use
+:func:`tile_lane` inside their kernels.
 """
 
 from __future__ import annotations
@@ -176,66 +178,3 @@ def tile_indices(x, coder, out):  # pragma: no cover
     """Numba kernel behind :meth:`TileCoder.indices`: :func:`tile_lane` for every lane."""
     for b in range(x.shape[0]):
         tile_lane(x, b, coder, out)
-
-
-@kernel
-def cmac_values(w, idx, out):  # pragma: no cover
-    """``out[b, c] = sum_t w[b, c, idx[b, t]]`` for weights ``(B, C, size)``."""
-    for b in range(w.shape[0]):
-        for c in range(w.shape[1]):
-            s = 0.0
-            for t in range(idx.shape[1]):
-                s += w[b, c, idx[b, t]]
-            out[b, c] = s
-
-
-@kernel
-def cmac_update(w, idx, delta):  # pragma: no cover
-    """``w[b, c, idx[b, t]] += delta[b, c]`` for every tiling ``t`` (cells of one state are
-    distinct, one per tiling, so no update is lost)."""
-    for b in range(w.shape[0]):
-        for c in range(w.shape[1]):
-            d = delta[b, c]
-            if d != 0.0:
-                for t in range(idx.shape[1]):
-                    w[b, c, idx[b, t]] += d
-
-
-class CMAC:
-    """A batch of ``B`` lanes of ``C`` CMACs that share a :class:`TileCoder`.
-
-    Parameters
-    ----------
-    coder
-        The tile coder.
-    batch
-        Lanes ``B``.
-    count
-        CMACs per lane ``C``.
-    init
-        Initial output of every CMAC (spread evenly over the tilings).
-
-    Attributes
-    ----------
-    weights
-        ``(B, C, size)`` float64.
-    """
-
-    def __init__(self, coder: TileCoder, batch: int, count: int, init: float = 0.0) -> None:
-        self.coder = coder
-        self.weights = np.full((batch, count, coder.size), init / coder.tilings)
-
-    def values(self, idx: np.ndarray) -> np.ndarray:
-        """Outputs ``(B, C)`` at the cells ``idx`` ``(B, T)``."""
-        out = np.empty(self.weights.shape[:2])
-        cmac_values(self.weights, idx, out)
-        return out
-
-    def update(self, idx: np.ndarray, delta: np.ndarray) -> None:
-        """Move every active weight by ``delta`` ``(B, C)`` (the output moves by ``T * delta``)."""
-        cmac_update(self.weights, idx, np.ascontiguousarray(delta, dtype=np.float64))
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes of weights per lane."""
-        return self.weights[0].nbytes

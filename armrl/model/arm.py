@@ -12,7 +12,7 @@ axis at the zero configuration, so the arm moves in the x-y plane.
 Dynamics are Pinocchio's ABA (``pin.aba`` for one state,
 ``pin.abaInParallel`` for a batch); kinematics of a batch are evaluated with
 numpy from the model's joint placements and agree with
-``pin.forwardKinematics`` to rounding (see ``tests/test_robot.py``).
+``pin.forwardKinematics`` to rounding (see ``tests/test_arm.py``).
 """
 
 from __future__ import annotations

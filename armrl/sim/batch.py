@@ -214,7 +214,8 @@ class BatchSim:
                 raise ValueError(
                     f"action must have shape {(self.batch, self.n)}, got {action.shape}"
                 )
-            result = StepResult(*self.stepper.step(self.q, self.dq, self.steps, action))
+            out = self.stepper.step(self.q, self.dq, self.steps, action)
+            result = StepResult(**out._asdict())
         else:
             result = self._step_reference(action)
         ended = result.terminated | result.truncated

@@ -22,7 +22,7 @@ base acceleration ``(0, -g_x, -g_y)``.  Three passes over the chain (velocities
 out, articulated inertias in, accelerations out) cost ``O(n)`` with 3 x 3
 matrices.
 
-Pinocchio is the reference: ``tests/test_fastsim.py`` holds :func:`aba_batch`
+Pinocchio is the reference: ``tests/test_planar.py`` holds :func:`aba_batch`
 against ``pin.aba`` to 1e-10 relative on the packaged arm and on generated
 1..5-link arms with every oddity above (measured: at most 4e-14).
 
@@ -35,7 +35,7 @@ the obstacle's outline: for a circle, the signed distance of its centre to the
 rectangle less its radius; for a box, minus the smallest overlap of the
 projections on the four edge normals when they overlap (separating-axis
 theorem), else the smallest distance of a corner of either rectangle to the
-other.  Contact is ``distance <= 0``.  ``tests/test_fastsim.py`` holds these
+other.  Contact is ``distance <= 0``.  ``tests/test_planar.py`` holds these
 against coal's ``distances`` and ``any_collision``.
 """
 

@@ -1,4 +1,9 @@
-"""Compiled planar-chain kernels: the ``numba`` backend of :class:`armrl.sim.batch.BatchSim`.
+"""The planar model of an arm and the ``numba`` backend of :class:`armrl.sim.batch.BatchSim`.
+
+:class:`PlanarModel` is an arm's in-plane parameters, taken from its Pinocchio model;
+:class:`PlanarChecker` its contact checks and :class:`PlanarStepper` the compiled
+control step of a batch, both running the kernels of :mod:`armrl.sim.kernels` and
+:mod:`armrl.sim.step`.
 
 Why a planar model is exact
 ---------------------------
@@ -411,8 +416,8 @@ class PlanarStepper:
 
         Returns
         -------
-        tuple
-            ``(reward, event, terminated, truncated, hit_joint, hit_obstacle)``, each ``(B,)``.
+        StepOutputs
+            ``reward, event, terminated, truncated, hit_joint, hit_obstacle``, each ``(B,)``.
         """
         out = step_outputs(q.shape[0])
         control_step(q, dq, steps, action, self.arrays, self.ws, out)

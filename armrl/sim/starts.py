@@ -19,7 +19,7 @@ def _start_ok(sim: BatchSim, q: np.ndarray) -> np.ndarray:
     With the numba backend the planar model answers first (:func:`armrl.sim.kernels.screen_starts`)
     and the reference checks run only on configurations within ``SCREEN_BAND`` of contact
     or of the distance limit; the planar distances agree with coal's to 2.5e-6 m and its
-    end effector with Pinocchio's to 1e-12 m (``tests/test_fastsim.py``), so the answers
+    end effector with Pinocchio's to 1e-12 m (``tests/test_planar.py``), so the answers
     are the reference's, 15 times faster.
     """
     far = 2 * sim.scene.config.goal.tolerance

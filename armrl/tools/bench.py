@@ -60,7 +60,7 @@ import numpy as np
 from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
 from armrl.sim import BACKENDS, BatchSim, StartSampler
-from armrl.train.loop import step_loop
+from armrl.train.loop import STEPS, step_loop
 from armrl.train.presets import EXPERIMENTS, preset
 from armrl.train.session import PROGRESS_STEPS
 from armrl.train.trainer import Trainer
@@ -140,7 +140,7 @@ class _SimCase:
         never = np.iinfo(np.int64).max  # trials to end: the lanes run until stop
         step_loop(self.sim, self.sampler, self.agent, active, self.trials, counts, never,
                   on_step=stop, every=self.chunk)  # fmt: skip
-        return int(counts[:, 0].sum())
+        return int(counts[:, STEPS].sum())
 
 
 class _TrainCase:

@@ -8,7 +8,7 @@ work it does for a few lanes.  Here one kernel call runs every lane for many
 control steps.  Each step is the same sequence on the same arrays with the same
 per-lane kernels (:func:`armrl.learn.ahc.act_lane`, :func:`armrl.learn.tiles.tile_lane`,
 :func:`armrl.sim.step.step_lanes`, ...), so the results are bit for bit those of the
-Python loop (``tests/test_fastloop.py``):
+Python loop (``tests/test_fused.py``):
 
 1. every active lane observes, codes its state and acts;
 2. the active lanes' actions are checked (``ValueError`` on NaN or infinity) and
@@ -50,7 +50,7 @@ from armrl.learn import ahc, qlearning
 from armrl.learn.ahc import AHCAgent
 from armrl.learn.qlearning import QAgent
 from armrl.learn.tiles import tile_lane
-from armrl.sim import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, TIMEOUT, BatchSim, StartSampler
+from armrl.sim import BatchSim, StartSampler
 from armrl.sim.step import (
     StepOutputs,
     Workspace,
@@ -59,9 +59,8 @@ from armrl.sim.step import (
     step_outputs,
     workspace,
 )
+from armrl.train.loop import SUCCESSES, next_call, tally_lane
 
-# counts[:, k] of a cycle, as armrl.train.loop.tally keeps them
-STEPS, SUCCESSES, COLLISIONS, JOINT_LIMITS, TIMEOUTS, BLOWUPS, COLLISION_REWARD = range(7)
 # between on_step calls this many control steps apart or more, the lanes run one after
 # the other (lane-major); closer calls (a live view's, step by step) run them in lockstep
 LANE_MAJOR_STEPS = 2
@@ -89,24 +88,6 @@ class Scratch(NamedTuple):
     ws: Workspace
     out: StepOutputs
     running: np.ndarray  # (B,) bool: the lanes being stepped
-
-
-@kernel(inline="always")
-def tally_lane(b, event, reward, done, trials, counts):  # pragma: no cover
-    """Add one control step of lane ``b`` (its ``event``, ``reward`` and whether the trial
-    ended) to the cycle counters ``counts`` ``(B, 7)`` and ``trials`` ``(B,)``."""
-    counts[b, STEPS] += 1
-    if done:
-        trials[b] += 1
-        if event == GOAL:
-            counts[b, SUCCESSES] += 1
-        elif event == COLLISION or event == JOINT_LIMIT:
-            counts[b, COLLISIONS if event == COLLISION else JOINT_LIMITS] += 1
-            counts[b, COLLISION_REWARD] += reward
-        elif event == TIMEOUT:
-            counts[b, TIMEOUTS] += 1
-        elif event == BLOWUP:
-            counts[b, BLOWUPS] += 1
 
 
 @kernel(inline="always")
@@ -357,11 +338,3 @@ def run_lanes(
             left[:] = chunk
         if finished:
             return
-
-
-def next_call(answer, every: int) -> int:
-    """Control steps until the next ``on_step`` call: the callback's answer if it is a
-    positive integer (it asked), else ``every``."""
-    if isinstance(answer, (int, np.integer)) and not isinstance(answer, bool) and answer >= 1:
-        return int(answer)
-    return max(int(every), 1)

@@ -13,17 +13,45 @@ from collections.abc import Callable
 import numpy as np
 
 from armrl.jit import kernel
-from armrl.sim import BatchSim, StartSampler, StepResult
-from armrl.train import fused
-from armrl.train.fused import tally_lane
+from armrl.sim import (
+    BLOWUP,
+    COLLISION,
+    GOAL,
+    JOINT_LIMIT,
+    TIMEOUT,
+    BatchSim,
+    StartSampler,
+    StepResult,
+)
+
+# counts[:, k] of a cycle, as tally keeps them
+STEPS, SUCCESSES, COLLISIONS, JOINT_LIMITS, TIMEOUTS, BLOWUPS, COLLISION_REWARD = range(7)
+
+
+@kernel(inline="always")
+def tally_lane(b, event, reward, done, trials, counts):  # pragma: no cover
+    """Add one control step of lane ``b`` (its ``event``, ``reward`` and whether the trial
+    ended) to the cycle counters ``counts`` ``(B, 7)`` and ``trials`` ``(B,)``."""
+    counts[b, STEPS] += 1
+    if done:
+        trials[b] += 1
+        if event == GOAL:
+            counts[b, SUCCESSES] += 1
+        elif event == COLLISION or event == JOINT_LIMIT:
+            counts[b, COLLISIONS if event == COLLISION else JOINT_LIMITS] += 1
+            counts[b, COLLISION_REWARD] += reward
+        elif event == TIMEOUT:
+            counts[b, TIMEOUTS] += 1
+        elif event == BLOWUP:
+            counts[b, BLOWUPS] += 1
 
 
 @kernel
 def tally(event, reward, active, done, trials, counts):  # pragma: no cover
     """Add one control step of every active lane to its cycle counters.
 
-    ``counts[:, k]``: 0 steps, 1 successes, 2 collisions, 3 joint limits, 4 time-outs,
-    5 blow-ups, 6 sum of collision rewards.
+    ``counts[:, k]`` by the columns above: steps, successes, collisions, joint limits,
+    time-outs, blow-ups and the sum of collision rewards.
     """
     for b in range(event.shape[0]):
         if active[b]:
@@ -53,7 +81,7 @@ def step_loop(
     trials stop, and the others whose trial ended get a new start (where training adds
     the critic's value to ``v_start``).  ``on_step(trials, successes)`` hears the
     totals after every ``every`` steps (or as many as it answered last time, see
-    :func:`armrl.train.fused.next_call`) and after the last.
+    :func:`next_call`) and after the last.
 
     ``on_transition(result, stepped)``, if given, is called after every step (and after
     the restarts it caused) with the step's :class:`~armrl.sim.batch.StepResult` and the
@@ -61,7 +89,7 @@ def step_loop(
     and :attr:`~armrl.sim.batch.BatchSim.end_q` holds the state the trial ended in.
     """
     learn = v_start is not None
-    until = fused.next_call(None, every)  # steps until the next call of on_step
+    until = next_call(None, every)  # steps until the next call of on_step
     while active.any():
         action = agent.act(sim.observation(), greedy=greedy, active=active)
         result = sim.step(action)
@@ -80,10 +108,12 @@ def step_loop(
             on_transition(result, stepped)
         until -= 1
         if on_step is not None and (until == 0 or not active.any()):
-            until = fused.next_call(on_step(int(trials.sum()), int(counts[:, 1].sum())), every)
+            until = next_call(on_step(int(trials.sum()), int(counts[:, SUCCESSES].sum())), every)
 
 
-def run_lanes(sim, sampler, agent, *args, **kwargs) -> None:
-    """:func:`armrl.train.fused.run_lanes` where it applies, else :func:`step_loop`."""
-    compiled = fused.supported(sim, agent)
-    (fused.run_lanes if compiled else step_loop)(sim, sampler, agent, *args, **kwargs)
+def next_call(answer, every: int) -> int:
+    """Control steps until the next ``on_step`` call: the callback's answer if it is a
+    positive integer (it asked), else ``every``."""
+    if isinstance(answer, (int, np.integer)) and not isinstance(answer, bool) and answer >= 1:
+        return int(answer)
+    return max(int(every), 1)

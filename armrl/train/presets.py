@@ -101,6 +101,7 @@ def config_from_table(
     """
     name = experiment or table.get("experiment", "ahc-pos")
     base = dataclasses.asdict(preset(name, table1=table1))
+    table = without_other_learner(table)
     agent = table.get("agent")
     if isinstance(agent, dict) and name in TABLE1:
         kind = TABLE1[name]["kind"]
@@ -120,16 +121,22 @@ def config_from_table(
 
 
 def without_other_learner(table: dict) -> dict:
-    """``table`` without the ``[agent]`` keys of the learner it does not use.
+    """``table`` without the ``[agent]`` keys of the learner it does not use, if it was
+    written in the first layout.
 
     Runs and checkpoints written before each learner had its own config (armrl 0.1.0's
-    first layout) recorded both learners' keys in ``[agent]``; they load as they did.
+    first layout) recorded every key of both learners in ``[agent]`` (all but the optional
+    ``sigma_min`` and ``sigma_max``); such a table loads as it did, as a run directory, a
+    checkpoint, a ``--config`` file or a sweep's base.  A table that names only some keys
+    of the other learner keeps them, so that :func:`config_from_table` names them.
     """
     agent = table.get("agent")
     if not isinstance(agent, dict) or agent.get("kind") not in CONFIGS:
         return table
     own = {f.name for f in dataclasses.fields(CONFIGS[agent["kind"]])}
     other = {f.name for cls in CONFIGS.values() for f in dataclasses.fields(cls)} - own
+    if not other - {"sigma_min", "sigma_max"} <= set(agent):
+        return table
     return {**table, "agent": {k: v for k, v in agent.items() if k not in other}}
 
 

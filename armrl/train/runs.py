@@ -45,7 +45,7 @@ from armrl.train.checkpoint import (
     restore_checkpoint,
     write_checkpoint,
 )
-from armrl.train.presets import TrainConfig, config_from_table, without_other_learner
+from armrl.train.presets import TrainConfig, config_from_table
 from armrl.train.trainer import METRIC_COLUMNS, Trainer
 
 FORMAT_VERSION = 1
@@ -68,7 +68,7 @@ def read_config(run: Path) -> TrainConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
     try:
-        return config_from_table(without_other_learner(table))
+        return config_from_table(table)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 

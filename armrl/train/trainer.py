@@ -16,7 +16,7 @@ the critic's value at the trials' start states.
 The loop itself is :func:`armrl.train.loop.step_loop` (one ``act``/``step``/``learn``
 round trip through Python per control step), run compiled whole by
 :func:`armrl.train.fused.run_lanes` for the numba backend and armrl's own learners,
-with bit for bit the same results (``tests/test_fastloop.py``).
+with bit for bit the same results (``tests/test_fused.py``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,17 @@ import numpy as np
 from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
 from armrl.sim import BatchSim, StartSampler
-from armrl.train.loop import run_lanes
+from armrl.train import fused
+from armrl.train.loop import (
+    BLOWUPS,
+    COLLISION_REWARD,
+    COLLISIONS,
+    JOINT_LIMITS,
+    STEPS,
+    SUCCESSES,
+    TIMEOUTS,
+    step_loop,
+)
 from armrl.train.presets import TrainConfig
 
 METRIC_COLUMNS = (
@@ -48,6 +58,13 @@ METRIC_COLUMNS = (
     "collision_reward",
     "v_start",
 )
+
+
+def run_lanes(sim, sampler, agent, *args, **kwargs) -> None:
+    """:func:`armrl.train.fused.run_lanes` where it applies, else
+    :func:`armrl.train.loop.step_loop` (the same arguments, bit for bit the same results)."""
+    compiled = fused.supported(sim, agent)
+    (fused.run_lanes if compiled else step_loop)(sim, sampler, agent, *args, **kwargs)
 
 
 class Trainer:
@@ -97,25 +114,25 @@ class Trainer:
         run_lanes(sim, self.sampler, agent, active, trials, counts, cfg.trials, v_start,
                   on_step=on_step, every=every)  # fmt: skip
         self.cycle += 1
-        self.total_steps += int(counts[:, 0].sum())
+        self.total_steps += int(counts[:, STEPS].sum())
         rows = []
         for lane, seed in enumerate(self.seeds):
             c = counts[lane]
-            crashes = c[2] + c[3]
+            crashes = c[COLLISIONS] + c[JOINT_LIMITS]
             rows.append(
                 {
                     "experiment": cfg.experiment,
                     "seed": int(seed),
                     "cycle": self.cycle,
                     "trials": int(trials[lane]),
-                    "successes": int(c[1]),
-                    "collisions": int(c[2]),
-                    "joint_limits": int(c[3]),
-                    "timeouts": int(c[4]),
-                    "steps": int(c[0]),
-                    "mean_steps": c[0] / trials[lane],
-                    "blowups": int(c[5]),
-                    "collision_reward": c[6] / crashes if crashes else 0.0,
+                    "successes": int(c[SUCCESSES]),
+                    "collisions": int(c[COLLISIONS]),
+                    "joint_limits": int(c[JOINT_LIMITS]),
+                    "timeouts": int(c[TIMEOUTS]),
+                    "steps": int(c[STEPS]),
+                    "mean_steps": c[STEPS] / trials[lane],
+                    "blowups": int(c[BLOWUPS]),
+                    "collision_reward": c[COLLISION_REWARD] / crashes if crashes else 0.0,
                     "v_start": v_start[lane] / trials[lane],
                 }
             )
@@ -142,13 +159,13 @@ def evaluate(
     run_lanes(sim, sampler, agent, active, done_trials, counts, trials, greedy=greedy)
     agent.rng[...] = saved
     return {
-        "successes": counts[:, 1],
-        "collisions": counts[:, 2],
-        "joint_limits": counts[:, 3],
-        "timeouts": counts[:, 4],
-        "blowups": counts[:, 5],
-        "steps": counts[:, 0],
-        "mean_steps": counts[:, 0] / np.maximum(done_trials, 1),
+        "successes": counts[:, SUCCESSES],
+        "collisions": counts[:, COLLISIONS],
+        "joint_limits": counts[:, JOINT_LIMITS],
+        "timeouts": counts[:, TIMEOUTS],
+        "blowups": counts[:, BLOWUPS],
+        "steps": counts[:, STEPS],
+        "mean_steps": counts[:, STEPS] / np.maximum(done_trials, 1),
     }
 
 

@@ -31,7 +31,10 @@ def _pd_torque(pd: PDConfig, error, dq, effort) -> np.ndarray:
 
 
 def _armrl_run(scene: Scene, mode: str, q0, dq0, actions):
-    """States ``(S + 1, 2, K, n)`` of BatchSim and the last valid control step of each lane."""
+    """States ``(S + 1, 2, K, n)`` of BatchSim and the last valid control step of each lane.
+
+    Its own loop, not :func:`armrl.train.loop.step_loop`: the check replays fixed actions
+    from fixed states through ended trials, with no agent and no restarts."""
     steps, k, _ = actions.shape
     sim = BatchSim(scene, batch=k, mode=mode)
     sim.set_state(np.arange(k), q0, dq0)

@@ -1,14 +1,13 @@
-"""Tests of the CMAC tile coder, the CMAC weight tables and the per-lane random streams.
+"""Tests of the CMAC tile coder and the per-lane random streams.
 
 The tile coder (:class:`armrl.learn.tiles.TileCoder`) must give every state exactly
 one cell per tiling, inside that tiling's block of the weight vector,
 deterministically; states outside the box fall into the edge cells;
-neighbouring states share most cells and distant ones none.  A CMAC
-(:class:`armrl.learn.tiles.CMAC`) trained by least mean squares fits a smooth function
-of the arm's 4-D state, and :meth:`~armrl.learn.tiles.CMAC.update` loses no update
-(checked against ``np.add.at``).  The agents' memory accounting is the bytes of
+neighbouring states share most cells and distant ones none.  A CMAC on the
+coder trained by least mean squares fits a smooth function of the arm's 4-D state.
+The agents' memory accounting is the bytes of
 their arrays, compared with the paper's Table 1.  The SplitMix64 streams of
-:mod:`armrl.learn.tiles` are deterministic, give uniform and normal deviates with the
+:mod:`armrl.learn.streams` are deterministic, give uniform and normal deviates with the
 right moments, and the streams of different lanes are independent: drawing in
 one lane leaves the others untouched and no lane's stream is a shifted copy of
 another's.
@@ -23,7 +22,7 @@ import pytest
 from armrl.learn.ahc import AHCAgent, AHCConfig
 from armrl.learn.qlearning import Q_POS_ACTIONS, QAgent, QConfig
 from armrl.learn.streams import normal, seed_streams, uniform
-from armrl.learn.tiles import CMAC, CMACConfig, TileCoder
+from armrl.learn.tiles import CMACConfig, TileCoder
 
 # the packaged two-link arm's joint limits (armrl/data/urdf/two_link.urdf)
 LOWER = np.array([-2.8, -2.6])
@@ -130,65 +129,27 @@ def test_for_arm_rejects_empty_box():
         TileCoder(np.array([0.0, 1.0]), np.array([1.0, 1.0]), np.array([2, 2]), 2)
 
 
-# -- CMAC ------------------------------------------------------------------------------------------
-def test_cmac_fits_a_smooth_function(coder):
-    """Least-mean-squares training on random states reaches a small held-out error."""
+# -- a CMAC on the coder ---------------------------------------------------------------------------
+def test_tiles_fit_a_smooth_function(coder):
+    """A CMAC (one weight per cell, the output the sum of the active ones) trained by least
+    mean squares on random states reaches a small held-out error."""
 
     def f(x):
         return np.sin(x[:, 0]) + np.cos(x[:, 2]) + 0.1 * x[:, 1]
 
     rng = np.random.default_rng(4)
-    cmac = CMAC(coder, batch=1, count=1)
+    weights = np.zeros(coder.size)
     train = random_states(coder, rng, 80000)
     target = f(train)
-    idx_all = coder.indices(train)
     rate = 0.5 / coder.tilings
-    for i in range(len(train)):
-        idx = idx_all[i : i + 1]
-        err = target[i] - cmac.values(idx)[0, 0]
-        cmac.update(idx, np.array([[rate * err]]))
+    for cells, y in zip(coder.indices(train), target, strict=True):
+        weights[cells] += rate * (y - weights[cells].sum())
     test = random_states(coder, rng, 2000)
-    pred = np.array([cmac.values(i[None])[0, 0] for i in coder.indices(test)])
+    pred = weights[coder.indices(test)].sum(axis=1)
     rms = np.sqrt(np.mean((pred - f(test)) ** 2))
     spread = f(test).std()
     assert spread > 0.9
     assert rms < 0.1 * spread, (rms, spread)
-
-
-def test_cmac_init_spreads_over_tilings(coder):
-    cmac = CMAC(coder, batch=2, count=3, init=0.8)
-    idx = coder.indices(random_states(coder, np.random.default_rng(5), 2))
-    np.testing.assert_allclose(cmac.values(idx), 0.8)
-    assert cmac.nbytes == 3 * coder.size * 8
-
-
-def test_cmac_update_accumulates_like_add_at():
-    """Repeated updates, at repeated and overlapping cells, lose nothing."""
-    small = TileCoder(np.array([-1.0, -1.0]), np.array([1.0, 1.0]), np.array([3, 3]), 4)
-    batch, count = 3, 2
-    cmac = CMAC(small, batch, count)
-    ref = np.zeros_like(cmac.weights)
-    rng = np.random.default_rng(6)
-    states = rng.uniform(-1.2, 1.2, size=(6, 2))  # few states: many repeats and shared cells
-    lane = np.arange(batch)[:, None, None]
-    comp = np.arange(count)[None, :, None]
-    for _ in range(300):
-        x = states[rng.integers(0, len(states), size=batch)]
-        idx = small.indices(x)
-        delta = rng.normal(size=(batch, count))
-        cmac.update(idx, delta)
-        np.add.at(
-            ref,
-            (lane, comp, idx[:, None, :]),
-            np.broadcast_to(delta[:, :, None], (batch, count, 4)),
-        )
-    np.testing.assert_allclose(cmac.weights, ref, rtol=0, atol=1e-12)
-    # the output moves by T * delta
-    x = states[:batch]
-    idx = small.indices(x)
-    before = cmac.values(idx)
-    cmac.update(idx, np.full((batch, count), 0.25))
-    np.testing.assert_allclose(cmac.values(idx) - before, 4 * 0.25, atol=1e-12)
 
 
 # -- memory accounting -----------------------------------------------------------------------------
