@@ -33,6 +33,7 @@ from armrl.errors import ConfigError, SceneError, TrainingError, URDFError
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    """``armrl train``: a new or resumed run, by :mod:`armrl.train.session`."""
     from armrl.train.session import LiveView, TrainOptions, run_session, start_run
     from armrl.train.trainer import Trainer
 
@@ -50,6 +51,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    """``armrl view``: replay lane 0's greedy policy in the browser or as a static page."""
     from armrl.train.runs import load_run
     from armrl.viz import Viewer, ViewerError, record_trials
 
@@ -80,6 +82,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    """``armrl evaluate``: saved agents with and without exploration."""
     from armrl.train.runs import load_run
     from armrl.train.trainer import evaluate
 
@@ -99,6 +102,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``armrl reproduce``: Table 2 and Figures 2-4 (:mod:`armrl.tools.reproduce`)."""
     from armrl.tools.reproduce import reproduce
     from armrl.train.presets import EXPERIMENTS
 
@@ -124,6 +128,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_urdf_make(args: argparse.Namespace) -> int:
+    """``armrl urdf make``: write a planar-arm URDF (:mod:`armrl.model.urdfgen`)."""
     from armrl.model.arm import load_arm
     from armrl.model.urdfgen import write_planar_arm
 
@@ -144,6 +149,7 @@ def cmd_urdf_make(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    """``armrl info``: describe an arm and its scene."""
     from armrl.model.scene import load_scene
 
     scene = load_scene(args.scene, urdf=args.urdf)
@@ -173,6 +179,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    """``armrl demo``: a random policy in the environment."""
     from armrl.envs.arm_env import ArmEnv
 
     env = ArmEnv(args.scene, control=args.control)
@@ -196,18 +203,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    """``armrl sweep``: a grid or random sweep (:mod:`armrl.tools.sweep`)."""
     from armrl.tools.sweep import cmd_sweep as run
 
     return run(args)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    """``armrl bench``: speed against the peers (:mod:`armrl.tools.bench`)."""
     from armrl.tools.bench import main_bench
 
     return main_bench(quick=args.quick, as_json=args.json)
 
 
 def cmd_crosscheck(args: argparse.Namespace) -> int:
+    """``armrl crosscheck``: the physics against PyBullet and MuJoCo."""
     import json
 
     from armrl.tools.crosscheck import Perturbation, Tolerances, format_report, run_crosscheck
@@ -251,6 +261,7 @@ def _positive(kind):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of every subcommand."""
     from armrl.train.presets import EXPERIMENTS
 
     parser = argparse.ArgumentParser(prog="armrl", description=__doc__.split("\n")[0])

@@ -32,6 +32,9 @@ def _bullet_obstacle(p, client, o: Obstacle, z: float, shift: float) -> int:
 
 
 def check_collisions(scene: Scene, configurations: int, band: float, rng, perturb) -> dict:
+    """Contact decisions and distances of coal against PyBullet's on ``configurations``
+    random states (the scene's obstacles, or random ones if it has none), leaving out
+    states within ``band`` m of contact; the report's ``collisions`` part."""
     arm = scene.arm
     obstacles, generated = scene.obstacles, False
     if not obstacles:

@@ -109,6 +109,9 @@ def _relative_error(ours: np.ndarray, theirs: np.ndarray) -> float:
 def check_dynamics(
     scene: Scene, trajectories: int, seconds: float, horizon: float, rng, perturb, mujoco
 ) -> dict:
+    """Accelerations and ``trajectories`` trajectories of ``seconds`` s of armrl's simulator
+    against PyBullet's (and MuJoCo's, when ``mujoco`` is its module), judged up to
+    ``horizon``; the report's ``dynamics`` part."""
     cfg = scene.config
     period = scene.control_period
     steps = max(1, round(seconds / period))

@@ -159,18 +159,22 @@ class Bullet:
             raise
 
     def close(self) -> None:
+        """Disconnect from the physics server."""
         self.p.disconnect(self.client)
 
     def set_state(self, q, dq=None) -> None:
+        """Place the arm at ``q`` with velocities ``dq`` (at rest by default)."""
         dq = np.zeros(len(q)) if dq is None else dq
         for j, a, v in zip(self.movable, q, dq, strict=True):
             self.p.resetJointState(self.body, j, float(a), float(v), physicsClientId=self.client)
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(q, dq)`` now."""
         s = self.p.getJointStates(self.body, self.movable, physicsClientId=self.client)
         return np.array([x[0] for x in s]), np.array([x[1] for x in s])
 
     def step(self, tau) -> None:
+        """One time step with the joint torques ``tau``."""
         p = self.p
         p.setJointMotorControlArray(
             self.body,
@@ -182,6 +186,7 @@ class Bullet:
         p.stepSimulation(physicsClientId=self.client)
 
     def acceleration(self, q, dq, tau) -> np.ndarray:
+        """The joint accelerations at ``q``, ``dq`` under ``tau``."""
         p, c = self.p, self.client
         m = np.array(p.calculateMassMatrix(self.body, _floats(q), physicsClientId=c))
         h = np.array(
@@ -220,18 +225,22 @@ class MuJoCo:
             )
 
     def set_state(self, q, dq) -> None:
+        """Place the arm at ``q`` with velocities ``dq``."""
         self.mj.mj_resetData(self.model, self.data)
         self.data.qpos[self.qpos] = q
         self.data.qvel[self.dof] = dq
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(q, dq)`` now."""
         return self.data.qpos[self.qpos].copy(), self.data.qvel[self.dof].copy()
 
     def step(self, tau) -> None:
+        """One time step with the joint torques ``tau``."""
         self.data.qfrc_applied[self.dof] = tau
         self.mj.mj_step(self.model, self.data)
 
     def acceleration(self, q, dq, tau) -> np.ndarray:
+        """The joint accelerations at ``q``, ``dq`` under ``tau``."""
         self.set_state(q, dq)
         self.data.qfrc_applied[self.dof] = tau
         self.mj.mj_forward(self.model, self.data)
