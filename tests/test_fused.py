@@ -228,7 +228,7 @@ def test_start_screening_equals_the_reference_checks(scene_name):
     """The planar screening of start states answers as coal and Pinocchio do, also next
     to contact and to the distance limit, where it defers to them."""
     from armrl.sim import BatchSim
-    from armrl.sim.starts import _start_ok, _start_ok_reference
+    from armrl.sim.starts import valid_starts, valid_starts_reference
 
     scene = load_scene(data_path("scenes", f"{scene_name}.toml"))
     sim = BatchSim(scene, 1)
@@ -250,4 +250,4 @@ def test_start_screening_equals_the_reference_checks(scene_name):
     q = np.ascontiguousarray(np.vstack([q, edge]))
     ok, unsure = sim.stepper.screen_starts(q, scene.goal, far, 1e-4)
     assert unsure[-len(edge) :].mean() > 0.5  # the bisected ones are left to the reference
-    np.testing.assert_array_equal(_start_ok(sim, q), _start_ok_reference(sim, q, far))
+    np.testing.assert_array_equal(valid_starts(sim, q), valid_starts_reference(sim, q))

@@ -11,28 +11,30 @@ from armrl.sim.batch import BatchSim
 SCREEN_BAND = 1e-4  # m: start screening leaves cases this close to a boundary to the reference
 
 
-def _start_ok(sim: BatchSim, q: np.ndarray) -> np.ndarray:
+def valid_starts(sim: BatchSim, q: np.ndarray) -> np.ndarray:
     """Which configurations ``q`` ``(K, n)`` are valid starts: clear of the obstacles (coal,
     :attr:`BatchSim.checker`) and with the end effector farther than twice the goal
     tolerance from the destination (:meth:`armrl.model.arm.Arm.end_effector`).
 
-    With the numba backend the planar model answers first (:func:`armrl.sim.kernels.screen_starts`)
-    and the reference checks run only on configurations within ``SCREEN_BAND`` of contact
-    or of the distance limit; the planar distances agree with coal's to 2.5e-6 m and its
+    With the numba backend the planar model answers first
+    (:func:`armrl.sim.kernels.screen_starts`) and the reference checks run only on
+    configurations within ``SCREEN_BAND`` of contact or of the distance limit; the planar distances agree with coal's to 2.5e-6 m and its
     end effector with Pinocchio's to 1e-12 m (``tests/test_planar.py``), so the answers
     are the reference's, 15 times faster.
     """
-    far = 2 * sim.scene.config.goal.tolerance
     q = np.ascontiguousarray(q, dtype=float)
     if sim.stepper is not None:
+        far = 2 * sim.scene.config.goal.tolerance
         ok, unsure = sim.stepper.screen_starts(q, sim.scene.goal, far, SCREEN_BAND)
         if unsure.any():
-            ok[unsure] = _start_ok_reference(sim, q[unsure], far)
+            ok[unsure] = valid_starts_reference(sim, q[unsure])
         return ok
-    return _start_ok_reference(sim, q, far)
+    return valid_starts_reference(sim, q)
 
 
-def _start_ok_reference(sim: BatchSim, q: np.ndarray, far: float) -> np.ndarray:
+def valid_starts_reference(sim: BatchSim, q: np.ndarray) -> np.ndarray:
+    """:func:`valid_starts` by coal's checks and Pinocchio's end effector alone."""
+    far = 2 * sim.scene.config.goal.tolerance
     near = np.linalg.norm(sim.arm.end_effector(q) - sim.scene.goal, axis=1)
     return ~sim.checker.any_collision(q) & (near > far)
 
@@ -54,7 +56,7 @@ def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.nda
     out = np.empty((0, sim.n))
     for _ in range(1000):
         q = rng.uniform(lo, hi, size=(max(2 * count, 16), sim.n))
-        ok = _start_ok(sim, q)
+        ok = valid_starts(sim, q)
         out = np.concatenate([out, q[ok]])
         if len(out) >= count:
             return out[:count]
