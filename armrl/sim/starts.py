@@ -18,9 +18,10 @@ def valid_starts(sim: BatchSim, q: np.ndarray) -> np.ndarray:
 
     With the numba backend the planar model answers first
     (:func:`armrl.sim.kernels.screen_starts`) and the reference checks run only on
-    configurations within ``SCREEN_BAND`` of contact or of the distance limit; the planar distances agree with coal's to 2.5e-6 m and its
-    end effector with Pinocchio's to 1e-12 m (``tests/test_planar.py``), so the answers
-    are the reference's, 15 times faster.
+    configurations within ``SCREEN_BAND`` of contact or of the distance limit; the planar
+    distances agree with coal's to 2.5e-6 m and its end effector with Pinocchio's to
+    1e-12 m (``tests/test_planar.py``), so the answers are the reference's, 15 times
+    faster.
     """
     q = np.ascontiguousarray(q, dtype=float)
     if sim.stepper is not None:
