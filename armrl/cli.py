@@ -107,11 +107,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from armrl.train.presets import EXPERIMENTS
 
     out = Path(args.out)
-    print(f"armrl reproduce: budget {args.budget} -> {out}")
     experiments = tuple(args.experiments.split(",")) if args.experiments else EXPERIMENTS
     unknown = sorted(set(experiments) - set(EXPERIMENTS))
     if unknown:
         raise ConfigError(f"--experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}")
+    print(f"armrl reproduce: budget {args.budget} -> {out}")
     result = reproduce(
         out,
         budget=args.budget,
@@ -264,7 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The parser of every subcommand."""
     from armrl.train.presets import EXPERIMENTS
 
-    parser = argparse.ArgumentParser(prog="armrl", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="armrl", description=__doc__.split("\n")[0].replace("``", "")
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("info", help="describe an arm and its scene")
@@ -358,7 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="run saved agents with and without exploration")
     p.add_argument("run")
-    p.add_argument("--trials", type=int, default=1000)
+    p.add_argument(
+        "--trials", type=_positive(int), default=1000, help="trials per agent (default 1000)"
+    )
     p.add_argument("--seed", type=int, default=12345)
     p.set_defaults(func=cmd_evaluate)
 

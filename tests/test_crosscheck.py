@@ -288,4 +288,4 @@ def test_pybullet_copy_has_no_damping_and_no_speed_clamp(tmp_path: Path) -> None
 def test_without_pybullet_the_cli_says_so(monkeypatch, capfd) -> None:
     monkeypatch.setitem(sys.modules, "pybullet", None)  # import pybullet now fails
     assert cli.main(["crosscheck", "--trajectories", "1", "--seconds", "0.1"]) == 2
-    assert "needs PyBullet: pip install pybullet" in capfd.readouterr()[1]
+    assert "needs PyBullet, a dependency of armrl: pip install pybullet" in capfd.readouterr()[1]

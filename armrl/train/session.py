@@ -425,6 +425,12 @@ def run_session(
         if view is not None:
             view.close()
     summary = write_summary(out, trainer, wall + time.perf_counter() - started)
+    if trainer.total_steps == steps_before:
+        print(
+            f"armrl train: {out} has done its {config.cycles} cycle(s): nothing left to do "
+            "(--resume with a larger --cycles trains on)"
+        )
+        return 0
     print(
         f"done in {summary['wall_seconds']:.1f} s, {summary['steps_per_second']:.0f} steps/s, "
         f"memory {summary['memory_bytes'] / 1024:.0f} KiB per agent; wrote {out}"

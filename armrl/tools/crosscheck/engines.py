@@ -82,7 +82,7 @@ def _pybullet():
             import pybullet
     except ImportError:
         raise ImportError(
-            "armrl crosscheck needs PyBullet: pip install pybullet (or armrl[test])"
+            "armrl crosscheck needs PyBullet, a dependency of armrl: pip install pybullet"
         ) from None
     return pybullet
 

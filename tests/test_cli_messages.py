@@ -1,0 +1,51 @@
+"""One clear line for a few of a newcomer's mistakes (issue 13, the parts done so far)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from armrl.cli import build_parser, main
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "ahc"
+    assert main(["train", "ahc-pos", "--cycles", "1", "--trials", "10", "--out", str(out)]) == 0
+    return out
+
+
+def test_resuming_a_finished_run_says_there_is_nothing_left(finished_run, capsys):
+    capsys.readouterr()
+    assert main(["train", "--resume", str(finished_run)]) == 0
+    out = capsys.readouterr().out
+    assert "has done its 1 cycle(s): nothing left to do" in out
+    assert "done in" not in out
+
+
+@pytest.mark.parametrize("trials", ["0", "-5"])
+def test_evaluate_refuses_no_trials(finished_run, capsys, trials):
+    with pytest.raises(SystemExit) as exit_:
+        main(["evaluate", str(finished_run), "--trials", trials])
+    assert exit_.value.code == 2
+    assert f"argument --trials: must be > 0, got {trials}" in capsys.readouterr().err
+
+
+def test_reproduce_checks_the_experiments_before_it_starts(tmp_path, capsys):
+    out = tmp_path / "rr"
+    assert main(["reproduce", "--experiments", "ahc-pos,nonsense", "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and not out.exists()
+    assert "--experiments: unknown ['nonsense']" in captured.err
+
+
+def test_help_shows_no_restructured_text():
+    assert "``" not in build_parser().format_help()
+
+
+def test_pybullet_is_a_dependency_of_the_default_install():
+    import tomllib
+
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    assert any(d.startswith("pybullet") for d in pyproject["project"]["dependencies"])
