@@ -49,3 +49,33 @@ def test_pybullet_is_a_dependency_of_the_default_install():
 
     pyproject = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
     assert any(d.startswith("pybullet") for d in pyproject["project"]["dependencies"])
+
+
+def test_packaged_arms_and_scenes_load_by_name_from_any_directory(tmp_path, monkeypatch):
+    import armrl
+    from armrl.model.data import data_path, packaged_names
+
+    monkeypatch.chdir(tmp_path)
+    assert packaged_names("urdf") == ["three_link", "two_link"]
+    assert packaged_names("scenes") == ["paper", "three_link"]
+    assert armrl.load_arm("two_link").path == data_path("urdf", "two_link.urdf")
+    assert armrl.load_arm("three_link.urdf").n_joints == 3
+    assert armrl.load_scene("three_link").arm.n_joints == 3
+    assert armrl.load_scene("paper", urdf="three_link").arm.n_joints == 3
+    with pytest.raises(armrl.URDFError, match=r"no packaged arm .*\(three_link, two_link\)"):
+        armrl.load_arm("four_link")
+    with pytest.raises(armrl.SceneError, match=r"no packaged scene .*\(paper, three_link\)"):
+        armrl.load_scene("nowhere")
+    (tmp_path / "two_link").mkdir()  # a file or folder of that name wins over the package
+    with pytest.raises(armrl.URDFError):
+        armrl.load_arm("two_link")
+
+
+def test_the_cli_takes_packaged_names(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["train", "ahc-pos", "--scene", "three_link", "--cycles", "1", "--trials", "3"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert 'scene = "' in (out / "config.toml").read_text()
+    assert "three_link.toml" in (out / "config.toml").read_text()
+    assert main(["info", "--urdf", "three_link"]) == 0
+    assert "3 joints" in capsys.readouterr().out

@@ -28,6 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from armrl.errors import URDFError
+from armrl.model.data import packaged_names, resolve
 
 MAX_URDF_BYTES = 5_000_000
 # beyond these a URDF describes no arm, and the numbers would overflow on the way
@@ -590,7 +591,8 @@ class Arm:
 
 
 def load_arm(path: str | os.PathLike, gravity=(0.0, 0.0, 0.0), tip_frame: str | None = None) -> Arm:
-    """Load a planar serial arm from a URDF file.
+    """Load a planar serial arm from a URDF file, or a packaged arm by name
+    (``"two_link"``, ``"three_link"``: :func:`armrl.model.data.packaged_names`).
 
     Raises
     ------
@@ -600,4 +602,10 @@ def load_arm(path: str | os.PathLike, gravity=(0.0, 0.0, 0.0), tip_frame: str | 
         :data:`MAX_MASS` kg, inertias beyond :data:`MAX_INERTIA` kg m^2); the message
         names the file and the fault.
     """
-    return Arm(path, gravity=gravity, tip_frame=tip_frame)
+    found = resolve("urdf", path)
+    if not found.exists() and found.suffix == "":
+        raise URDFError(
+            f"{found}: file not found, and no packaged arm has that name "
+            f"({', '.join(packaged_names('urdf'))})"
+        )
+    return Arm(found, gravity=gravity, tip_frame=tip_frame)

@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +41,7 @@ from armrl.config import field, from_table, read_toml
 from armrl.errors import ConfigError, SceneError
 from armrl.model.arm import Arm, load_arm
 from armrl.model.collision import CollisionChecker, Obstacle
+from armrl.model.data import data_path, packaged_names, resolve
 
 
 @dataclass(frozen=True)
@@ -111,11 +111,6 @@ class SceneConfig:
     obstacles: tuple[ObstacleConfig, ...] = field(())
 
 
-def data_path(kind: str, name: str) -> Path:
-    """Path of a file shipped with the package: ``data_path("scenes", "paper.toml")``."""
-    return Path(str(resources.files("armrl") / "data" / kind / name))
-
-
 DEFAULT_SCENE = data_path("scenes", "paper.toml")
 
 
@@ -145,7 +140,10 @@ class Scene:
     ) -> None:
         where = str(path) if path else "scene"
         self.config, self.path = config, path
-        urdf_path = Path(urdf) if urdf is not None else (base or Path.cwd()) / config.urdf
+        if urdf is not None:  # a path from here, or a packaged arm's name
+            urdf_path = resolve("urdf", urdf)
+        else:  # a path from the scene file's folder, or a packaged arm's name
+            urdf_path = resolve("urdf", config.urdf, base)
         if urdf is None and not config.urdf:
             raise SceneError(f"{where}: urdf: required key is missing")
         self.arm: Arm = load_arm(urdf_path, gravity=config.sim.gravity, tip_frame=config.tip_frame)
@@ -218,14 +216,14 @@ def scene_from_table(
 def load_scene(
     path: str | os.PathLike | None = None, urdf: str | os.PathLike | None = None
 ) -> Scene:
-    """Load a scene file (default: the packaged ``scenes/paper.toml``).
+    """Load a scene file, or a packaged scene by name (default: ``"paper"``).
 
     Parameters
     ----------
     path
-        The TOML scene file.
+        The TOML scene file, or a packaged scene's name (``"paper"``, ``"three_link"``).
     urdf
-        Use this URDF instead of the one the scene names.
+        Use this URDF (or packaged arm, by name) instead of the one the scene names.
 
     Raises
     ------
@@ -234,6 +232,11 @@ def load_scene(
     armrl.URDFError
         For a bad URDF.
     """
-    path = Path(path) if path is not None else DEFAULT_SCENE
+    path = resolve("scenes", path) if path is not None else DEFAULT_SCENE
+    if not path.exists() and path.suffix == "":
+        raise SceneError(
+            f"{path}: file not found, and no packaged scene has that name "
+            f"({', '.join(packaged_names('scenes'))})"
+        )
     table = read_toml(path, SceneError)
     return scene_from_table(table, base=path.parent, path=path, urdf=urdf)

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from armrl.learn.agents import select_lanes
+from armrl.model.data import resolve
 from armrl.model.scene import load_scene
 from armrl.tools.report import (
     fig2_trajectories,
@@ -123,7 +124,7 @@ def reproduce(
             table1=table1,
             seeds=lanes,
             trials=trials,
-            scene=str(Path(scene_path).resolve()) if scene_path else "",
+            scene=str(resolve("scenes", scene_path).resolve()) if scene_path else "",
         )
         trainer = Trainer(config, scene=scene)
         run_dir = out / "runs" / name

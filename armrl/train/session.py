@@ -32,6 +32,7 @@ import numpy as np
 
 from armrl.config import read_toml
 from armrl.errors import ConfigError
+from armrl.model.data import resolve
 from armrl.train.presets import TrainConfig, config_from_table
 from armrl.train.runs import (
     RUN_FILES,
@@ -137,9 +138,9 @@ def train_config(options: TrainOptions) -> TrainConfig:
     for name in ("cycles", "trials", "seeds", "seed", "threads"):
         if getattr(options, name) is not None:
             table[name] = getattr(options, name)
-    for name in ("scene", "urdf"):  # paths as given, relative to here: resolved
-        if getattr(options, name):
-            table[name] = str(Path(getattr(options, name)).resolve())
+    for name, kind in (("scene", "scenes"), ("urdf", "urdf")):  # relative to here: resolved
+        if getattr(options, name):  # a packaged arm or scene may be named
+            table[name] = str(resolve(kind, getattr(options, name)).resolve())
     for assignment in options.set or []:
         apply_override(table, assignment)
     return config_from_table(table, options.experiment, table1=options.table1)

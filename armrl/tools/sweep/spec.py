@@ -18,6 +18,7 @@ import numpy as np
 
 from armrl.config import read_toml
 from armrl.errors import ConfigError
+from armrl.model.data import resolve
 from armrl.train.presets import EXPERIMENTS, TrainConfig, config_from_table
 
 TOP_KEYS = (
@@ -156,9 +157,13 @@ def _random_specs(table: Any) -> dict[str, dict]:
     return out
 
 
-def _resolve_path(value: Any, base: Path) -> Any:
+KINDS = {"scene": "scenes", "urdf": "urdf"}  # the packaged folder of each path key
+
+
+def _resolve_path(value: Any, base: Path, kind: str) -> Any:
+    """A relative scene or URDF path, from the sweep file's folder (or a packaged name)."""
     if isinstance(value, str) and value and not Path(value).is_absolute():
-        return str((base / value).resolve())
+        return str(resolve(kind, value, base).resolve())
     return value
 
 
@@ -211,7 +216,7 @@ def _base_table(value: Any, base_dir: Path) -> tuple[dict, Path | None, str | No
         )
     for key in ("scene", "urdf"):
         if key in base:
-            base[key] = _resolve_path(base[key], base_dir)
+            base[key] = _resolve_path(base[key], base_dir, KINDS[key])
     return base, file, file_experiment
 
 
@@ -324,7 +329,7 @@ def _point_config(base, experiment, table1, params, seeds, base_dir, pid, grid) 
             experiment = value
             continue
         if key in ("scene", "urdf"):
-            value = _resolve_path(value, base_dir)
+            value = _resolve_path(value, base_dir, KINDS[key])
         try:
             _assign(table, key, value)
         except ConfigError as exc:
