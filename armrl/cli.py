@@ -24,7 +24,9 @@ Commands
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -37,6 +39,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from armrl.train.session import LiveView, TrainOptions, run_session, start_run
     from armrl.train.trainer import Trainer
 
+    if args.out and not args.resume:
+        check_output(args.out, "--out", folder=True)
     names = [f.name for f in dataclasses.fields(TrainOptions)]
     options = TrainOptions(**{name: getattr(args, name) for name in names})
     trainer, out, wall = start_run(options)
@@ -55,6 +59,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     from armrl.train.runs import load_run
     from armrl.viz import Viewer, ViewerError, record_trials
 
+    if args.html:
+        check_output(args.html, "--html")
     config, scene, agent = load_run(Path(args.run))
     trials = record_trials(scene, agent, config.control, args.trials, seed=args.seed)
     events = {}
@@ -106,7 +112,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from armrl.tools.reproduce import reproduce
     from armrl.train.presets import EXPERIMENTS
 
-    out = Path(args.out)
+    out = check_output(args.out, "--out", folder=True)
     experiments = tuple(args.experiments.split(",")) if args.experiments else EXPERIMENTS
     unknown = sorted(set(experiments) - set(EXPERIMENTS))
     if unknown:
@@ -132,6 +138,7 @@ def cmd_urdf_make(args: argparse.Namespace) -> int:
     from armrl.model.arm import load_arm
     from armrl.model.urdfgen import write_planar_arm
 
+    check_output(args.output, "-o")
     n = args.links
     lengths = args.lengths or [1.0 / n] * n
     masses = args.masses or [0.5] * n
@@ -250,6 +257,31 @@ def cmd_crosscheck(args: argparse.Namespace) -> int:
     return 1 if report["failures"] else 0
 
 
+def check_output(path: str | os.PathLike, option: str, folder: bool = False) -> Path:
+    """``path`` as an output of ``option``, checked before any work is done: a file's
+    folder must exist; a folder (``folder``) may be made, below an existing folder; either
+    way nothing in the way may be a file, and the folder must be writable.
+
+    Raises
+    ------
+    ConfigError
+        Naming the option, the path and what is wrong with it.
+    """
+    out = Path(path)
+    if folder and out.exists() and not out.is_dir():
+        raise ConfigError(f"{option} {out}: exists and is not a directory")
+    if not folder and out.is_dir():
+        raise ConfigError(f"{option} {out}: is a directory; name a file")
+    above = next(p for p in (out.parent, *out.parent.parents) if p.exists() or p == p.parent)
+    if not above.is_dir():
+        raise ConfigError(f"{option} {out}: {above} is a file, not a directory")
+    if not folder and above != out.parent:
+        raise ConfigError(f"{option} {out}: the directory {out.parent} does not exist")
+    if not os.access(above, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {out}: cannot write in {above}")
+    return out
+
+
 def _positive(kind):
     def parse(text: str):
         value = kind(text)
@@ -280,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
         "make",
         help="write an n-link planar arm (solid-cylinder link inertias)",
     )
-    m.add_argument("--links", type=int, required=True)
+    m.add_argument("--links", type=_positive(int), required=True, help="number of links")
     m.add_argument("--lengths", type=float, nargs="+", help="metres per link (default 1/n)")
     m.add_argument("--masses", type=float, nargs="+", help="kg per link (default 0.5)")
     m.add_argument("--radius", type=float, default=0.03, help="link cylinder radius (m)")
@@ -482,8 +514,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"armrl {args.command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # output piped into a reader that stopped early (| head)
-        sys.stderr.close()
-        return 0
+        with contextlib.suppress(OSError):
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - nothing more reaches the pipe
+            if args.command == "train":
+                print(
+                    "armrl train: stopped: its output was closed; the checkpoint of the last "
+                    "cycle is kept: armrl train --resume DIR goes on",
+                    file=sys.stderr,
+                )
+        return 141  # 128 + SIGPIPE, as a shell reports a process killed by a closed pipe
+    except OSError as exc:  # the file system refused: the work itself failed
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"armrl {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

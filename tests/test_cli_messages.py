@@ -79,3 +79,67 @@ def test_the_cli_takes_packaged_names(tmp_path, capsys):
     assert "three_link.toml" in (out / "config.toml").read_text()
     assert main(["info", "--urdf", "three_link"]) == 0
     assert "3 joints" in capsys.readouterr().out
+
+
+@pytest.fixture
+def paths(tmp_path) -> Path:
+    (tmp_path / "afile").write_text("not a folder")
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "notes.txt").write_text("someone else's")
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["urdf", "make", "--links", "0", "-o", "{}/m.urdf"], "argument --links: must be > 0"),
+        (["urdf", "make", "--links", "-2", "-o", "{}/m.urdf"], "argument --links: must be > 0"),
+        (["urdf", "make", "--links", "2", "-o", "{}/missing/m.urdf"], "does not exist"),
+        (["urdf", "make", "--links", "2", "-o", "{}"], "is a directory; name a file"),
+        (["train", "ahc-pos", "--out", "{}/afile/sub"], "afile is a file, not a directory"),
+        (["train", "ahc-pos", "--out", "{}/afile"], "exists and is not a directory"),
+        (["train", "ahc-pos", "--out", "{}/foreign"], "holds files that are not an armrl run"),
+        (["reproduce", "--out", "{}/afile/sub"], "afile is a file, not a directory"),
+    ],
+)
+def test_bad_outputs_are_one_line_before_any_work(paths, capsys, args, message):
+    argv = [a.format(paths) for a in args]
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse's own checks
+        code = exit_.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert sorted(p.name for p in paths.iterdir()) == ["afile", "foreign"]  # nothing written
+    assert [p.name for p in (paths / "foreign").iterdir()] == ["notes.txt"]
+
+
+def test_view_checks_its_html_path_before_the_replay(finished_run, tmp_path, capsys):
+    html = tmp_path / "missing" / "x.html"
+    assert main(["view", str(finished_run), "--html", str(html)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "the directory" in captured.err and "does not exist" in captured.err
+
+
+def test_a_closed_pipe_stops_training_resumably_with_a_failing_status(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "armrl.cli", "train", "ahc-pos", "--cycles", "3"]
+    cmd += ["--trials", "40", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().startswith("armrl train ahc-pos:")
+    proc.stdout.close()  # as `| head -1` does
+    err = proc.stderr.read()
+    assert proc.wait(timeout=600) == 141
+    assert "its output was closed" in err and "Traceback" not in err
+    assert not (out / "summary.json").exists() or (out / "checkpoint.npz").exists()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    resumed = subprocess.run(
+        [sys.executable, "-m", "armrl.cli", "train", "--resume", str(out)],
+        capture_output=True, text=True, env=env, timeout=600,
+    )  # fmt: skip
+    assert resumed.returncode == 0 and (out / "summary.json").exists()

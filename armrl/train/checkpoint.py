@@ -157,7 +157,10 @@ def _read(path: Path) -> dict[str, np.ndarray]:
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no checkpoint to resume from") from None
     except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
-        raise CheckpointError(f"{path}: truncated or corrupted checkpoint ({exc})") from None
+        raise CheckpointError(
+            f"{path}: truncated or corrupted checkpoint ({type(exc).__name__}), so the run "
+            "cannot be resumed from it; start it again with --force, or train another --out"
+        ) from None
 
 
 def restore_checkpoint(run: Path, trainer: Trainer) -> float:

@@ -210,9 +210,14 @@ def start_run(options: TrainOptions) -> tuple[Trainer, Path, float]:
     out = Path(options.out) if options.out else default_out(config.experiment)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a directory")
-    if any((out / name).exists() for name in RUN_FILES) and not options.force:
+    holds_run = any((out / name).exists() for name in RUN_FILES)
+    if holds_run and not options.force:
         raise ConfigError(
             f"{out} already holds a run; use --resume to continue it or --force to overwrite it"
+        )
+    if out.is_dir() and not holds_run and any(out.iterdir()):
+        raise ConfigError(
+            f"--out {out}: holds files that are not an armrl run; name a new or empty folder"
         )
     trainer = make_trainer(config)
     if options.force and out.exists():
