@@ -119,7 +119,9 @@ def test_view_checks_its_html_path_before_the_replay(finished_run, tmp_path, cap
     html = tmp_path / "missing" / "x.html"
     assert main(["view", str(finished_run), "--html", str(html)]) == 2
     captured = capsys.readouterr()
-    assert captured.out == "" and "the directory" in captured.err and "does not exist" in captured.err
+    assert (
+        captured.out == "" and "the directory" in captured.err and "does not exist" in captured.err
+    )
 
 
 def test_a_closed_pipe_stops_training_resumably_with_a_failing_status(tmp_path):
