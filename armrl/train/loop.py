@@ -1,8 +1,8 @@
 """The reference training and evaluation loop, one control step per Python iteration.
 
 :func:`step_loop` is the loop every caller shares: training and evaluation (through
-:func:`run_lanes`, which runs the compiled :func:`armrl.train.fused.run_lanes` instead
-where it applies, bit for bit the same), report rollouts, viewer recordings and the
+:func:`armrl.train.trainer.run_lanes`, which runs the compiled
+:func:`armrl.train.fused.run_lanes` instead where it applies, bit for bit the same), report rollouts, viewer recordings and the
 bench.  Its ``on_transition`` hook sees every step, for callers that record trajectories.
 """
 
