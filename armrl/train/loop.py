@@ -2,8 +2,9 @@
 
 :func:`step_loop` is the loop every caller shares: training and evaluation (through
 :func:`armrl.train.trainer.run_lanes`, which runs the compiled
-:func:`armrl.train.fused.run_lanes` instead where it applies, bit for bit the same), report rollouts, viewer recordings and the
-bench.  Its ``on_transition`` hook sees every step, for callers that record trajectories.
+:func:`armrl.train.fused.run_lanes` instead where it applies, bit for bit the same),
+report rollouts, viewer recordings and the bench.  Its ``on_transition`` hook sees
+every step, for callers that record trajectories.
 """
 
 from __future__ import annotations
