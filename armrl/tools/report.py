@@ -26,6 +26,7 @@ PAPER_TABLE2 = {  # final successes per 5000 trials, final average steps per tri
     "q-pos": (4650, 16.56),
     "q-tor": (4416, 15.41),
 }
+PAPER_TRIALS = 5000  # trials per cycle of the paper's training (and of its Table 2)
 PAPER_MEMORY_K = {"ahc-pos": 672, "ahc-tor": 668, "q-pos": 2048, "q-tor": 2044}
 COLOURS = {"ahc-pos": "tab:blue", "ahc-tor": "tab:red", "q-pos": "tab:green", "q-tor": "tab:orange"}
 TABLE2_COLUMNS = (
@@ -98,24 +99,39 @@ def table2_rows(results: dict[str, dict]) -> list[dict]:
     return out
 
 
-def write_table2(out: Path, rows: list[dict], trials: int, greedy_trials: int) -> None:
-    """Write ``table2.csv`` and ``table2.md`` (``trials`` per cycle)."""
-    with open(out / "table2.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=TABLE2_COLUMNS)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: f"{v:.4g}" if isinstance(v, float) else v for k, v in row.items()})
+def paper_successes(name: str, trials: int) -> float:
+    """The paper's final successes of experiment ``name`` (Table 2, per 5000 trials)
+    scaled to ``trials`` trials per cycle."""
+    return PAPER_TABLE2[name][0] * trials / PAPER_TRIALS
+
+
+def _paper_successes_text(name: str, trials: int) -> str:
+    """``"paper 4720 of 5000"``, or scaled: ``"paper 472 of 500; 4720 of 5000"``."""
+    paper = PAPER_TABLE2[name][0]
+    if trials == PAPER_TRIALS:
+        return f"paper {paper} of {PAPER_TRIALS}"
+    scaled = paper_successes(name, trials)
+    return f"paper {scaled:.{0 if scaled >= 100 else 1}f} of {trials}; {paper} of {PAPER_TRIALS}"
+
+
+def table2_markdown(rows: list[dict], trials: int, greedy_trials: int) -> str:
+    """Table 2 as markdown from :func:`table2_rows` (``trials`` per cycle).
+
+    The paper's successes, given per 5000 trials, are scaled to ``trials`` so that each
+    cell compares counts of the same number of trials.
+    """
     lines = [
-        f"| experiment | final successes / {trials} (paper's / 5000) "
-        "| final steps / trial (paper) "
-        f"| greedy successes / {greedy_trials} | greedy steps / trial "
+        f"| experiment | final successes of {trials} trials (paper's"
+        + ("" if trials == PAPER_TRIALS else f", scaled from {PAPER_TRIALS}")
+        + ") | final steps / trial (paper) "
+        f"| greedy successes of {greedy_trials} trials | greedy steps / trial "
         "| trials per seed to best level | memory KiB (paper) |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['experiment'].upper()} | {r['final_successes']:.0f} ± "
-            f"{r['final_successes_std']:.0f} ({r['paper_successes']}) | "
+            f"{r['final_successes_std']:.0f} ({_paper_successes_text(r['experiment'], trials)}) | "
             f"{r['final_steps']:.2f} ± {r['final_steps_std']:.2f} ({r['paper_steps']}) | "
             f"{r['greedy_successes']:.1f} | {r['greedy_steps']:.2f} | "
             f"{r['trials_to_best']} (cycle {r['trials_to_best'] // trials}; best: cycle "
@@ -127,9 +143,30 @@ def write_table2(out: Path, rows: list[dict], trials: int, greedy_trials: int) -
         f"Mean ± standard deviation over {rows[0]['seeds']} seeds, last cycle, counted "
         "during learning with exploration, as in the paper; greedy: the learned "
         "policy without exploration. Best level: the first cycle within 98 % of the "
-        "best cycle's mean successes."
+        "best cycle's mean successes. The paper counts successes in cycles of "
+        f"{PAPER_TRIALS} trials"
+        + (
+            "."
+            if trials == PAPER_TRIALS
+            else f"; this run's cycles have {trials}, so the paper's successes are scaled by "
+            f"{trials}/{PAPER_TRIALS} (table2.csv keeps them per {PAPER_TRIALS})."
+        )
     )
-    (out / "table2.md").write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def write_table2(out: Path, rows: list[dict], trials: int, greedy_trials: int) -> None:
+    """Write ``table2.csv`` and ``table2.md`` (``trials`` per cycle).
+
+    ``table2.csv`` keeps the paper's successes per 5000 trials (``paper_successes``);
+    ``table2.md`` scales them to ``trials`` (:func:`table2_markdown`).
+    """
+    with open(out / "table2.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=TABLE2_COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: f"{v:.4g}" if isinstance(v, float) else v for k, v in row.items()})
+    (out / "table2.md").write_text(table2_markdown(rows, trials, greedy_trials))
 
 
 def fig3_learning(out: Path, results: dict[str, dict]) -> None:
