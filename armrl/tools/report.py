@@ -7,6 +7,7 @@ draws or tabulates it; nothing trains.
 from __future__ import annotations
 
 import csv
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -14,7 +15,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Circle, Patch, Polygon  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from armrl.model.scene import Scene  # noqa: E402
 from armrl.sim import GOAL, BatchSim, StartSampler, StepResult, sample_starts  # noqa: E402
@@ -27,6 +31,7 @@ PAPER_TABLE2 = {  # final successes per 5000 trials, final average steps per tri
     "q-tor": (4416, 15.41),
 }
 PAPER_TRIALS = 5000  # trials per cycle of the paper's training (and of its Table 2)
+OBSTACLE = "0.35"  # grey of the obstacles in Figure 2
 PAPER_MEMORY_K = {"ahc-pos": 672, "ahc-tor": 668, "q-pos": 2048, "q-tor": 2044}
 COLOURS = {"ahc-pos": "tab:blue", "ahc-tor": "tab:red", "q-pos": "tab:green", "q-tor": "tab:orange"}
 TABLE2_COLUMNS = (
@@ -169,31 +174,87 @@ def write_table2(out: Path, rows: list[dict], trials: int, greedy_trials: int) -
     (out / "table2.md").write_text(table2_markdown(rows, trials, greedy_trials))
 
 
-def fig3_learning(out: Path, results: dict[str, dict]) -> None:
-    """Figure 3: (a) successes per cycle, (b) steps per cycle, the experiments together."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+def _trials_per_cycle(results: dict[str, dict]) -> str:
+    """``"500 trials"``, or each experiment's if they differ."""
+    trials = {name: int(res["trials"]) for name, res in results.items()}
+    if len(set(trials.values())) == 1:
+        return f"{next(iter(trials.values()))} trials"
+    return ", ".join(f"{name.upper()} {t}" for name, t in trials.items()) + " trials"
+
+
+def draw_fig3(results: dict[str, dict]) -> Figure:
+    """Figure 3: (a) successes per cycle, (b) mean steps per trial, the experiments together.
+
+    Parameters
+    ----------
+    results
+        ``{experiment: {"rows": metric rows, "trials": trials per cycle, ...}}`` as
+        :func:`armrl.tools.reproduce.reproduce` collects them.
+
+    Returns
+    -------
+    Figure
+        Two panels, each with its own legend: per experiment the seed mean (line) and
+        the seeds' range (band), and the paper's final level (Table 2) as a dashed line
+        in the experiment's colour, its successes scaled to the run's trials per cycle.
+        The paper's Figure 3(b) plots steps per cycle; panel (b) divides them by the
+        (fixed) trials per cycle, which keeps the curve's shape and makes it comparable
+        with Table 2's average steps per trial.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.6))
+    panels = (("successes", 0), ("mean_steps", 1))
     for name, res in results.items():
-        cycles = np.arange(1, len(per_cycle(res["rows"], "successes")) + 1)
-        for ax, key in zip(axes, ("successes", "steps"), strict=True):
+        colour = COLOURS[name]
+        paper = (paper_successes(name, int(res["trials"])), PAPER_TABLE2[name][1])
+        for ax, (key, k) in zip(axes, panels, strict=True):
             values = per_cycle(res["rows"], key)
-            ax.plot(cycles, values.mean(axis=1), color=COLOURS[name], label=name.upper())
-            ax.fill_between(
-                cycles, values.min(axis=1), values.max(axis=1), color=COLOURS[name], alpha=0.2
-            )
+            cycles = np.arange(1, len(values) + 1)
+            ax.plot(cycles, values.mean(axis=1), color=colour, label=name.upper(), marker=".")
+            ax.fill_between(cycles, values.min(axis=1), values.max(axis=1), color=colour, alpha=0.2)
+            ax.axhline(paper[k], color=colour, ls="--", lw=1.2, label=f"paper {name.upper()}")
+    cycle_label = f"training cycle ({_trials_per_cycle(results)} each)"
     axes[0].set(
-        xlabel="training cycle (5000 trials)",
-        ylabel="successes per cycle",
+        xlabel=cycle_label,
+        ylabel=f"successes per cycle (of {_trials_per_cycle(results)})",
         title="(a) performance improvement with training",
     )
     axes[1].set(
-        xlabel="training cycle (5000 trials)",
-        ylabel="steps per cycle",
+        xlabel=cycle_label,
+        ylabel="mean steps per trial (= steps per cycle / trials)",
         title="(b) policy optimisation with training",
     )
-    axes[0].legend()
+    band = Patch(color="0.5", alpha=0.3, label="range over seeds (line: seed mean)")
+    paper_note = "dashed: the paper's final level (Table 2)"
+    for ax in axes:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        handles, labels = ax.get_legend_handles_labels()
+        runs = [h for h, label in zip(handles, labels, strict=True) if "paper" not in label]
+        papers = [h for h, label in zip(handles, labels, strict=True) if "paper" in label]
+        # two columns: the runs and the band, then the paper's levels
+        ax.legend(
+            handles=[*runs, band, *papers],
+            title=paper_note,
+            fontsize=8,
+            title_fontsize=8,
+            ncol=2,
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.14),
+        )
     fig.tight_layout()
-    fig.savefig(out / "fig3_learning.png", dpi=120)
-    plt.close(fig)
+    return fig
+
+
+def fig3_learning(out: Path, results: dict[str, dict]) -> None:
+    """Save :func:`draw_fig3` as ``fig3_learning.png`` in ``out``."""
+    _save(draw_fig3(results), out / "fig3_learning.png")
+
+
+def _save(fig: Figure, path: Path) -> None:
+    """Write ``fig`` as a PNG and close it."""
+    try:
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def rollouts(
@@ -227,15 +288,15 @@ def rollouts(
 
 
 def draw_scene(ax, scene: Scene) -> None:
-    """Obstacles and the destination on a matplotlib axis."""
+    """Obstacles, the destination and the arm's reach on a matplotlib axis (metres)."""
     for o in scene.obstacles:
         if o.kind == "circle":
-            ax.add_patch(Circle(o.center, o.radius, color="0.35"))
+            ax.add_patch(Circle(o.center, o.radius, color=OBSTACLE))
         else:
             c, s = np.cos(o.angle), np.sin(o.angle)
             w, h = np.asarray(o.size) / 2
             corners = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) @ np.array([[c, s], [-s, c]])
-            ax.add_patch(Polygon(corners + np.asarray(o.center), color="0.35"))
+            ax.add_patch(Polygon(corners + np.asarray(o.center), color=OBSTACLE))
     ax.add_patch(Circle(scene.goal, scene.config.goal.tolerance, color="gold", zorder=5))
     _, outer = scene.arm.reach()
     base = scene.arm.base_xy
@@ -243,18 +304,60 @@ def draw_scene(ax, scene: Scene) -> None:
     ax.set_xlim(base[0] - outer * 1.1, base[0] + outer * 1.1)
     ax.set_ylim(base[1] - outer * 1.1, base[1] + outer * 1.1)
     ax.set_aspect("equal")
+    ax.set(xlabel="x (m)", ylabel="y (m)")
 
 
-def fig2_trajectories(
-    out: Path, scene: Scene, runs: dict[str, tuple], starts: int = 5, seed: int = 7
-) -> None:
-    """Figure 2: learned trajectories from several starts, per experiment.
+def fig2_legend(scene: Scene) -> list:
+    """Proxy artists saying what Figure 2's marks mean."""
+    _, outer = scene.arm.reach()
+    tol = scene.config.goal.tolerance
+    ink = "0.25"
+    return [
+        Line2D(
+            [],
+            [],
+            ls="none",
+            marker="o",
+            ms=10,
+            color="gold",
+            label=f"destination (within {tol:g} m)",
+        ),
+        Line2D(
+            [], [], ls="none", marker="o", ms=4, color=ink, label="start of a trial (end-effector)"
+        ),
+        Line2D([], [], ls="-", lw=1.5, color=ink, label="end-effector path: reached the goal"),
+        Line2D([], [], ls="--", lw=1.5, color=ink, label="end-effector path: did not reach it"),
+        Line2D([], [], ls="-", lw=2, alpha=0.35, color=ink, label="arm links along the trial"),
+        Patch(color=OBSTACLE, label="obstacle"),
+        Line2D([], [], ls=":", color="0.6", label=f"reach of the arm ({outer:.2f} m)"),
+    ]
 
-    ``runs`` maps experiment names to ``(agent_with_one_lane_per_start, control)``.
+
+def draw_fig2(scene: Scene, runs: dict[str, tuple], starts: int = 5, seed: int = 7) -> Figure:
+    """Figure 2: learned (greedy) trajectories from several starts, per experiment.
+
+    Parameters
+    ----------
+    scene
+        The scene the agents learned.
+    runs
+        Experiment names to ``(agent_with_one_lane_per_start, control)``.
+    starts
+        Start states (the same in every panel), one colour each.
+    seed
+        Draws the start states.
+
+    Returns
+    -------
+    Figure
+        One panel per experiment, axes in metres, and a legend below them.
     """
     probe = BatchSim(scene, 1)
     q0 = sample_starts(probe, np.random.default_rng(seed), starts)
-    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 4.4), squeeze=False)
+    width = 4.2 * len(runs)
+    fig, axes = plt.subplots(
+        1, len(runs), figsize=(width, 4.6 if len(runs) > 1 else 5.4), squeeze=False
+    )
     colours = plt.cm.viridis(np.linspace(0, 0.9, starts))
     for ax, (name, (agent, control)) in zip(axes[0], runs.items(), strict=True):
         draw_scene(ax, scene)
@@ -269,9 +372,26 @@ def fig2_trajectories(
             ax.plot(*ee[0], "o", color=colour, ms=4)
         reached = int((events == GOAL).sum())
         ax.set_title(f"{name.upper()}: {reached}/{starts} reach the goal")
-    fig.tight_layout()
-    fig.savefig(out / "fig2_trajectories.png", dpi=120)
-    plt.close(fig)
+    legend = fig.legend(
+        handles=fig2_legend(scene),
+        loc="lower center",
+        fontsize=8,
+        ncol=4 if len(runs) > 1 else 2,
+        title_fontsize=8,
+        frameon=False,
+        title="one colour per start position (the same starts in each panel)",
+    )
+    # the panels above the legend, however many rows it takes
+    below = legend.get_window_extent(fig.canvas.get_renderer()).height / fig.bbox.height
+    fig.tight_layout(rect=(0, below + 0.01, 1, 1))
+    return fig
+
+
+def fig2_trajectories(
+    out: Path, scene: Scene, runs: dict[str, tuple], starts: int = 5, seed: int = 7
+) -> None:
+    """Save :func:`draw_fig2` as ``fig2_trajectories.png`` in ``out``."""
+    _save(draw_fig2(scene, runs, starts, seed), out / "fig2_trajectories.png")
 
 
 def ik_solutions(scene: Scene) -> np.ndarray:
@@ -329,24 +449,85 @@ def peaks(v: np.ndarray, count: int = 2, radius: int = 5) -> np.ndarray:
     return np.array(chosen).reshape(-1, 2)
 
 
-def fig4_value_surface(out: Path, scene: Scene, surfaces: dict[str, dict]) -> None:
-    """Figure 4: the critic's surfaces with the two IK solutions marked (1) and (2)."""
+FIG4_CAPTION = (
+    "Tham & Prager (1993, section 4) on their Figure 4, the evaluation function learnt by "
+    "AHC-TOR (“the AHC-POS evaluation function had the same shape”): “There are two "
+    "possible robot configurations in which the end-effector reaches the destination, "
+    "i.e. two solutions to the inverse kinematics. These correspond to two peaks in the "
+    "evaluation function surface as indicated by (1) and (2) in the graph.”  "
+    "Here: this run's learned V at zero joint velocities; the vertical lines (1) and (2) "
+    "stand at the two inverse-kinematics solutions of this scene's destination."
+)
+IK_COLOURS = ("red", "magenta")
+
+
+def draw_fig4(scene: Scene, surfaces: dict[str, dict]) -> Figure:
+    """Figure 4: the critic's surfaces with the two IK solutions marked (1) and (2).
+
+    Parameters
+    ----------
+    scene
+        The scene (a two-link arm) whose destination the solutions reach.
+    surfaces
+        Experiment names to :func:`value_surface` results.
+
+    Returns
+    -------
+    Figure
+        One 3-D panel per surface with a colorbar of V, a legend naming the two
+        solutions' angles and the paper's claim about them as the caption.
+    """
     ik = ik_solutions(scene)
-    fig = plt.figure(figsize=(6.2 * len(surfaces), 5))
+    fig = plt.figure(figsize=(6.4 * len(surfaces), 6.4))
     for k, (name, surf) in enumerate(surfaces.items(), start=1):
         ax = fig.add_subplot(1, len(surfaces), k, projection="3d")
         g1, g2 = np.meshgrid(surf["theta1"], surf["theta2"], indexing="ij")
-        ax.plot_surface(g1, g2, surf["V"], cmap="viridis", linewidth=0, antialiased=True)
-        top = surf["V"].max()
-        for j, (a, b) in enumerate(ik, start=1):
-            ax.plot([a, a], [b, b], [surf["V"].min(), top], color="red", lw=2)
-            ax.text(a, b, top * 1.05, f"({j})", color="red")
+        v = surf["V"]
+        mesh = ax.plot_surface(g1, g2, v, cmap="viridis", linewidth=0, antialiased=True)
+        fig.colorbar(mesh, ax=ax, shrink=0.5, pad=0.08, label="V (learned evaluation)")
+        low, top = float(v.min()), float(v.max())
+        above = top + 0.08 * (top - low or 1.0)
+        for j, ((a, b), colour) in enumerate(zip(ik, IK_COLOURS, strict=True), start=1):
+            ax.plot(
+                [a, a],
+                [b, b],
+                [low, top],
+                color=colour,
+                lw=2,
+                label=f"({j}) IK solution {j}: θ = ({a:.2f}, {b:.2f}) rad",
+            )
+            ax.text(a, b, above, f"({j})", color=colour)
         ax.set(
             xlabel="θ1 (rad)",
             ylabel="θ2 (rad)",
             zlabel="V",
-            title=f"{name.upper()}: V at θ̇1 = θ̇2 = 0",
+            title=f"{name.upper()}: V at θ̇1 = θ̇2 = 0 rad/s",
         )
-    fig.tight_layout()
-    fig.savefig(out / "fig4_value_surface.png", dpi=120)
-    plt.close(fig)
+    caption = fig.text(
+        0.5,
+        0.01,
+        textwrap.fill(FIG4_CAPTION, 100 + 40 * (len(surfaces) - 1)),
+        ha="center",
+        va="bottom",
+        fontsize=8.5,
+    )
+    renderer = fig.canvas.get_renderer()
+    below = caption.get_window_extent(renderer).height / fig.bbox.height + 0.02
+    # the same scene in every panel: one legend names both solutions
+    legend = fig.legend(
+        handles=ax.get_legend_handles_labels()[0],
+        loc="lower center",
+        bbox_to_anchor=(0.5, below),
+        ncol=2,
+        fontsize=9,
+        title=f"the destination ({scene.goal[0]:g}, {scene.goal[1]:g}) m is reached at",
+        title_fontsize=9,
+    )
+    below += legend.get_window_extent(renderer).height / fig.bbox.height
+    fig.tight_layout(rect=(0, below, 1, 0.95))  # tight_layout would cut 3-D axes' titles
+    return fig
+
+
+def fig4_value_surface(out: Path, scene: Scene, surfaces: dict[str, dict]) -> None:
+    """Save :func:`draw_fig4` as ``fig4_value_surface.png`` in ``out``."""
+    _save(draw_fig4(scene, surfaces), out / "fig4_value_surface.png")
