@@ -28,6 +28,9 @@ from typing import Any, TypeVar
 from armrl.errors import ConfigError
 
 T = TypeVar("T")
+# a seed is a non-negative 32-bit integer, as numpy's legacy seeding takes it; seed + lane
+# then fits every integer array
+SEED_MAX = 2**32 - 1
 
 
 def field(

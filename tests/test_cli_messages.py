@@ -29,7 +29,7 @@ def test_evaluate_refuses_no_trials(finished_run, capsys, trials):
     with pytest.raises(SystemExit) as exit_:
         main(["evaluate", str(finished_run), "--trials", trials])
     assert exit_.value.code == 2
-    assert f"argument --trials: must be > 0, got {trials}" in capsys.readouterr().err
+    assert f"argument --trials: must be >= 1, got {trials}" in capsys.readouterr().err
 
 
 def test_reproduce_checks_the_experiments_before_it_starts(tmp_path, capsys):
@@ -92,8 +92,8 @@ def paths(tmp_path) -> Path:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["urdf", "make", "--links", "0", "-o", "{}/m.urdf"], "argument --links: must be > 0"),
-        (["urdf", "make", "--links", "-2", "-o", "{}/m.urdf"], "argument --links: must be > 0"),
+        (["urdf", "make", "--links", "0", "-o", "{}/m.urdf"], "argument --links: must be >= 1"),
+        (["urdf", "make", "--links", "-2", "-o", "{}/m.urdf"], "argument --links: must be >= 1"),
         (["urdf", "make", "--links", "2", "-o", "{}/missing/m.urdf"], "does not exist"),
         (["urdf", "make", "--links", "2", "-o", "{}"], "is a directory; name a file"),
         (["train", "ahc-pos", "--out", "{}/afile/sub"], "afile is a file, not a directory"),

@@ -229,7 +229,7 @@ def test_non_finite_weights_stop_training_and_keep_the_last_good_checkpoint(
         "--out",
         str(run),
     ]
-    assert main(argv) == 3
+    assert main(argv) == 1
     err = capsys.readouterr().err
     assert "non-finite weights after cycle 2" in err and "seeds [1]" in err
     with np.load(run / NAME) as data:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from armrl.config import field, from_table
+from armrl.config import SEED_MAX, field, from_table
 from armrl.errors import ConfigError
 from armrl.learn.agents import CONFIGS, AgentConfig
 from armrl.learn.ahc import AHCConfig
@@ -46,7 +46,7 @@ class TrainConfig:
     cycles: int = field(10, ge=1, doc="training cycles")
     trials: int = field(5000, ge=1, doc="trials per cycle (the paper's 5000)")
     seeds: int = field(1, ge=1, le=4096, doc="independent learners, one lane each")
-    seed: int = field(0, ge=0, doc="seed of lane 0; lane k uses seed + k")
+    seed: int = field(0, ge=0, le=SEED_MAX, doc="seed of lane 0; lane k uses seed + k")
     threads: int = field(1, ge=1, le=64, doc="threads for Pinocchio's batched calls")
     scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
     urdf: str = field("", doc="URDF to use instead of the scene's")
@@ -76,6 +76,11 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
         Use Table 1's values exactly, without armrl's measured :data:`DEVIATIONS`.
     overrides
         Further :class:`TrainConfig` fields.
+
+    Raises
+    ------
+    ConfigError
+        Naming the field, for an override out of its range (``seeds: must be >= 1``).
     """
     if experiment not in EXPERIMENTS:
         raise ConfigError(f"experiment: must be one of {list(EXPERIMENTS)}, got {experiment!r}")
@@ -84,7 +89,8 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
         values.update(DEVIATIONS.get(experiment, {}))
     agent = CONFIGS[values["kind"]](**values)
     base = TrainConfig(experiment=experiment, control=CONTROL[experiment], agent=agent)
-    return dataclasses.replace(base, **overrides)
+    # through from_table, so that overrides are range-checked like a TOML file's keys
+    return from_table(TrainConfig, dataclasses.asdict(dataclasses.replace(base, **overrides)))
 
 
 def config_from_table(

@@ -27,6 +27,7 @@ import dataclasses
 import json
 import time
 import tomllib
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -59,12 +60,25 @@ def write_config(out: Path, config: TrainConfig) -> None:
 
 
 def read_config(run: Path) -> TrainConfig:
-    """Read a run's ``config.toml``."""
+    """Read a run's ``config.toml``.
+
+    Raises
+    ------
+    ConfigError
+        For a ``run`` that is missing, a file, or not an armrl run directory, and for a
+        ``config.toml`` that does not parse or holds a bad configuration.
+    """
+    if not run.exists():
+        raise ConfigError(f"{run}: no such run directory")
+    if not run.is_dir():
+        raise ConfigError(f"{run}: a file, not a run directory")
     path = run / "config.toml"
     try:
         table = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"{path}: not a run directory (no config.toml)") from None
+        raise ConfigError(f"{run}: not a run directory (no config.toml)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
     try:
@@ -113,8 +127,11 @@ def load_agents(run: Path, config: TrainConfig, scene: Scene):
             arrays = {k: data[k] for k in data.files}
     except FileNotFoundError:
         raise ConfigError(f"{path}: no saved agents") from None
-    except (ValueError, OSError) as exc:
-        raise ConfigError(f"{path}: unreadable: {exc}") from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise ConfigError(
+            f"{path}: truncated or corrupted ({type(exc).__name__}); train the run again "
+            "with armrl train --force"
+        ) from None
     version = int(arrays.get("format_version", -1))
     if version != FORMAT_VERSION:
         raise ConfigError(f"{path}: format version {version}, expected {FORMAT_VERSION}")

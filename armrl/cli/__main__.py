@@ -1,0 +1,7 @@
+"""``python -m armrl.cli``: the ``armrl`` command."""
+
+import sys
+
+from armrl.cli import main
+
+sys.exit(main())

@@ -1,0 +1,242 @@
+"""What each ``armrl`` subcommand does, given its parsed arguments: the ``cmd_*`` functions,
+each returning the exit status (the parser is :mod:`armrl.cli.parser`)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from armrl.cli.options import check_output
+from armrl.errors import ConfigError
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """``armrl train``: a new or resumed run, by :mod:`armrl.train.session`."""
+    from armrl.train.session import LiveView, TrainOptions, run_session, start_run
+    from armrl.train.trainer import Trainer
+
+    if args.out and not args.resume:
+        check_output(args.out, "--out", folder=True)
+    names = [f.name for f in dataclasses.fields(TrainOptions)]
+    options = TrainOptions(**{name: getattr(args, name) for name in names})
+    trainer, out, wall = start_run(options)
+
+    # the viewer is armrl.viz's: the session opens it (and closes it) with its signal handlers on
+    def open_view(trainer: Trainer) -> LiveView | None:
+        from armrl.viz import train_view
+
+        return train_view(trainer, host=args.host)
+
+    return run_session(trainer, out, wall, open_view if args.view else None)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """``armrl view``: replay lane 0's greedy policy in the browser or as a static page."""
+    from armrl.train.runs import load_run
+    from armrl.viz import Viewer, ViewerError, record_trials
+
+    if args.html:
+        check_output(args.html, "--html")
+    config, scene, agent = load_run(Path(args.run))
+    trials = record_trials(scene, agent, config.control, args.trials, seed=args.seed)
+    events = {}
+    for trial in trials:
+        events[trial.event] = events.get(trial.event, 0) + 1
+    print(f"{config.experiment}: lane 0, greedy, {len(trials)} trial(s): {events}")
+    try:
+        with Viewer(scene, host=args.host, port=args.port) as viewer:
+            viewer.animate(trials)
+            if args.html:
+                print(f"wrote {viewer.write_html(args.html)}")
+                return 0
+            print(f"viewer: {viewer.url}  (Ctrl-C to stop)", flush=True)
+            if args.open:
+                viewer.open()
+            try:
+                while viewer.alive():
+                    time.sleep(0.25)
+            except KeyboardInterrupt:
+                print("stopped", file=sys.stderr)
+    except ViewerError as exc:
+        print(f"armrl view: error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """``armrl evaluate``: saved agents with and without exploration."""
+    from armrl.train.runs import load_run
+    from armrl.train.trainer import evaluate
+
+    config, scene, agent = load_run(Path(args.run))
+    print(f"{config.experiment}: {agent.batch} agent(s), {args.trials} trials each")
+    for greedy in (False, True):
+        res = evaluate(scene, agent, config.control, args.trials, greedy=greedy, seed=args.seed)
+        label = "greedy     " if greedy else "exploring  "
+        print(
+            f"{label} successes {res['successes'].mean():8.1f}/{args.trials}  "
+            f"steps/trial {res['mean_steps'].mean():6.2f}  "
+            f"collisions {res['collisions'].mean():7.1f}  "
+            f"limits {res['joint_limits'].mean():7.1f}  "
+            f"timeouts {res['timeouts'].mean():7.1f}"
+        )
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``armrl reproduce``: Table 2 and Figures 2-4 (:mod:`armrl.tools.reproduce`)."""
+    from armrl.tools.reproduce import reproduce
+    from armrl.train.presets import EXPERIMENTS
+
+    out = check_output(args.out, "--out", folder=True)
+    experiments = tuple(args.experiments.split(",")) if args.experiments else EXPERIMENTS
+    unknown = sorted(set(experiments) - set(EXPERIMENTS))
+    if unknown:
+        raise ConfigError(f"--experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}")
+    print(f"armrl reproduce: budget {args.budget} -> {out}")
+    result = reproduce(
+        out,
+        budget=args.budget,
+        cycles=args.cycles,
+        seeds=args.seeds,
+        trials=args.trials,
+        scene_path=args.scene,
+        experiments=experiments,
+        table1=args.table1,
+    )
+    print((out / "table2.md").read_text())
+    print(f"wall time {result['wall_seconds']:.1f} s")
+    return 0
+
+
+def cmd_urdf_make(args: argparse.Namespace) -> int:
+    """``armrl urdf make``: write a planar-arm URDF (:mod:`armrl.model.urdfgen`)."""
+    from armrl.model.arm import load_arm
+    from armrl.model.urdfgen import write_planar_arm
+
+    check_output(args.output, "-o")
+    n = args.links
+    lengths = args.lengths or [1.0 / n] * n
+    masses = args.masses or [0.5] * n
+    if len(lengths) != n or len(masses) != n:
+        raise ConfigError(f"--lengths and --masses need {n} values each (--links {n})")
+    try:
+        write_planar_arm(
+            args.output, lengths, masses, radius=args.radius, effort=args.effort, name=args.name
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    arm = load_arm(args.output)  # what we write must load
+    print(f"wrote {args.output}: {arm.n_joints} links, reach {arm.reach()[1]:.3f} m")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """``armrl info``: describe an arm and its scene."""
+    from armrl.model.scene import load_scene
+
+    scene = load_scene(args.scene, urdf=args.urdf)
+    arm = scene.arm
+    print(f"scene {scene.config.name} ({scene.path})")
+    print(f"arm {arm.path}: {arm.n_joints} joints {arm.joint_names}")
+    for k, name in enumerate(arm.joint_names):
+        print(
+            f"  {name}: limits [{arm.lower[k]:+.3f}, {arm.upper[k]:+.3f}] rad, "
+            f"effort {arm.effort[k]:g} Nm"
+        )
+    inner, outer = arm.reach()
+    print(
+        f"reach {inner:.3f} m to {outer:.3f} m; goal {scene.goal.tolist()} "
+        f"(tolerance {scene.config.goal.tolerance} m)"
+    )
+    for o in scene.obstacles:
+        shape = (
+            f"radius {o.radius}" if o.kind == "circle" else f"size {list(o.size)} angle {o.angle}"
+        )
+        print(f"  obstacle {o.name}: {o.kind} at {list(o.center)} {shape}")
+    print(
+        f"time step {scene.config.sim.dt} s x {scene.config.sim.substeps} substeps = control "
+        f"period {scene.control_period:.3f} s; {scene.config.sim.max_steps} steps per trial"
+    )
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """``armrl demo``: a random policy in the environment."""
+    from armrl.envs.arm_env import ArmEnv
+
+    env = ArmEnv(args.scene, control=args.control)
+    obs, info = env.reset(seed=args.seed)
+    events: dict = {}
+    trials, steps = 0, 0
+    started = time.perf_counter()
+    while steps < args.steps:
+        obs, r, terminated, truncated, info = env.step(env.action_space.sample() * 0.2)
+        steps += 1
+        if terminated or truncated:
+            trials += 1
+            events[info["event"]] = events.get(info["event"], 0) + 1
+            obs, info = env.reset()
+    wall = time.perf_counter() - started
+    print(
+        f"random policy ({args.control}): {steps} steps, {trials} trials, events {events}, "
+        f"{steps / wall:.0f} steps/s"
+    )
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``armrl sweep``: a grid or random sweep (:mod:`armrl.tools.sweep`)."""
+    from armrl.tools.sweep import cmd_sweep as run
+
+    return run(args)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """``armrl bench``: speed against the peers (:mod:`armrl.tools.bench`)."""
+    from armrl.tools.bench import main_bench
+
+    return main_bench(quick=args.quick, as_json=args.json)
+
+
+def cmd_crosscheck(args: argparse.Namespace) -> int:
+    """``armrl crosscheck``: the physics against PyBullet and MuJoCo."""
+    import json
+
+    from armrl.tools.crosscheck import Perturbation, Tolerances, format_report, run_crosscheck
+
+    tolerances = Tolerances(
+        acceleration=args.accel_tol,
+        trajectory=args.trajectory_tol,
+        horizon=args.horizon,
+        collisions=args.collision_tol,
+        distance=args.distance_tol,
+    )
+    perturb = Perturbation(mass_scale=args.perturb_mass, obstacle_shift=args.perturb_obstacles)
+    try:
+        report = run_crosscheck(
+            scene=args.scene,
+            urdf=args.urdf,
+            trajectories=args.trajectories,
+            seconds=args.seconds,
+            seed=args.seed,
+            configurations=args.configurations,
+            band=args.band,
+            tolerances=tolerances,
+            perturb=perturb,
+            use_mujoco=not args.no_mujoco,
+        )
+    except ImportError as exc:
+        print(f"armrl crosscheck: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    if report["failures"]:
+        print(
+            f"armrl crosscheck: error: {len(report['failures'])} figure(s) out of tolerance",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
