@@ -91,3 +91,14 @@ def kernel(fn: Callable | None = None, **options: Any):
         return dispatcher
 
     return compile_(fn) if fn is not None else compile_
+
+
+def cached(dispatcher: Any) -> bool:
+    """Whether ``dispatcher`` is compiled in this process, or numba's cache holds it for this
+    tree (its stamp includes :data:`SOURCES`): its next call then does not compile it."""
+    if dispatcher.overloads:
+        return True
+    try:  # numba internals, as in kernel(): an index that is empty when missing or stale
+        return bool(dispatcher._cache._cache_file._load_index())
+    except AttributeError:  # compiled without a cache: every run compiles it
+        return False

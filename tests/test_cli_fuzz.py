@@ -258,7 +258,11 @@ def _check(argv: list, paths: dict[str, str]) -> int:
     """Run ``armrl ARGV`` in this process and check how it ended; return its exit status."""
     args = _resolve(argv, paths)
     err = io.StringIO()
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+    with (
+        contextlib.chdir(paths["root"]),  # default outputs (runs/, reproduction/) land here
+        contextlib.redirect_stdout(io.StringIO()),
+        contextlib.redirect_stderr(err),
+    ):
         try:
             code = main(args)
         except SystemExit as exit_:  # argparse: usage errors, --help

@@ -37,7 +37,7 @@ def test_reproduce_checks_the_experiments_before_it_starts(tmp_path, capsys):
     assert main(["reproduce", "--experiments", "ahc-pos,nonsense", "--out", str(out)]) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and not out.exists()
-    assert "--experiments: unknown ['nonsense']" in captured.err
+    assert "experiments: unknown ['nonsense']" in captured.err
 
 
 def test_help_shows_no_restructured_text():
@@ -145,3 +145,19 @@ def test_a_closed_pipe_stops_training_resumably_with_a_failing_status(tmp_path):
         capture_output=True, text=True, env=env, timeout=600,
     )  # fmt: skip
     assert resumed.returncode == 0 and (out / "summary.json").exists()
+
+
+def test_a_cold_kernel_cache_is_announced_once(tmp_path, capsys, monkeypatch):
+    """The first run after an install or an edit says that it compiles, and for how long;
+    a run whose kernel is cached says nothing (issue 13)."""
+    from armrl.train import fused
+
+    argv = ["train", "q-tor", "--cycles", "1", "--trials", "2"]
+    assert main([*argv, "--out", str(tmp_path / "warm")]) == 0  # compiles it if need be
+    capsys.readouterr()
+    assert main([*argv, "--out", str(tmp_path / "cached")]) == 0
+    assert "compiling" not in capsys.readouterr().err
+    monkeypatch.setattr(fused, "compiled", lambda agent: False)  # as with an empty cache
+    assert main([*argv, "--out", str(tmp_path / "cold")]) == 0
+    err = capsys.readouterr().err
+    assert "armrl train: compiling the Q training kernel" in err and "about 20 s" in err

@@ -36,9 +36,11 @@ from armrl.train.trainer import Trainer
 config = preset("ahc-pos", trials=3, seeds=1)
 agent = dataclasses.replace(config.agent, cmac=CMACConfig(max_cells=64))  # hashed tilings
 trainer = Trainer(dataclasses.replace(config, agent=agent))
+before = trainer.compiling()  # what armrl train's compile notice asks
 trainer.run_cycle()  # the fused loop
 stats = fused.ahc_steps.stats
 print(json.dumps({
+    "compiling": [before, trainer.compiling()],
     "hits": sum(stats.cache_hits.values()),
     "misses": sum(stats.cache_misses.values()),
     "weights": trainer.agent.weights.tolist(),
@@ -68,10 +70,17 @@ def test_an_edit_to_an_inlined_module_recompiles_the_kernels_that_inline_it(tmp_
     shutil.copytree(PACKAGE, tmp_path / "armrl", ignore=shutil.ignore_patterns("__pycache__"))
     first = _run(tmp_path)
     again = _run(tmp_path)
-    assert first["misses"] == 1 and again == {**first, "hits": 1, "misses": 0}
+    assert first["misses"] == 1 and again == {
+        **first,
+        "hits": 1,
+        "misses": 0,
+        "compiling": [False, False],
+    }
+    assert first["compiling"] == [True, False]  # the notice comes on the first run only
     tiles = tmp_path / "armrl" / "learn" / "tiles.py"
     tiles.write_text(tiles.read_text().replace(HASH_CONSTANT, "np.uint64(0x94D049BB133111EB)"))
     edited = _run(tmp_path)
     assert edited["misses"] == 1 and edited["hits"] == 0  # fused.py itself is unchanged
+    assert edited["compiling"] == [True, False]
     assert edited["cells"] != first["cells"]  # the tile coder's own kernel uses the new hash
     assert edited["weights"] != first["weights"]  # ... and so does the fused loop

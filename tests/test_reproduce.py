@@ -98,4 +98,36 @@ def test_reproduce_end_to_end_on_a_tiny_budget(tmp_path, capsys):
 def test_reproduce_rejects_unknown_experiments(tmp_path, capsys):
     code = main(["reproduce", "--out", str(tmp_path), "--experiments", "ahc-pos,nope"])
     assert code == 2
-    assert "--experiments" in capsys.readouterr().err
+    assert "experiments: unknown ['nope']" in capsys.readouterr().err
+
+
+TINY = ["--experiments", "ahc-pos", "--cycles", "1", "--trials", "2", "--seeds", "1"]
+
+
+def test_reproduce_out_is_treated_like_train_out(tmp_path, capsys):
+    """An earlier reproduction is overwritten only with --force; a folder of other files
+    never (issue 13)."""
+    out = tmp_path / "repro"
+    assert main(["reproduce", "--out", str(out), *TINY]) == 0
+    first = (out / "metrics.csv").read_bytes()
+    capsys.readouterr()
+    assert main(["reproduce", "--out", str(out), *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "already holds a reproduction; use --force" in err and "Traceback" not in err
+    assert (out / "metrics.csv").read_bytes() == first  # untouched
+    (out / "runs" / "ahc-pos" / "stale.tmp").write_text("")  # not a run file: refused
+    assert main(["reproduce", "--out", str(out), "--force", *TINY]) == 2
+    assert "does not look like an armrl run directory" in capsys.readouterr().err
+    (out / "runs" / "ahc-pos" / "stale.tmp").unlink()
+    (out / "fig4_value_surface.png").unlink()  # one missing file: still a reproduction
+    assert main(["reproduce", "--out", str(out), "--force", "--experiments", "q-pos",
+                 *TINY[2:]]) == 0  # fmt: skip
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["q-pos"]  # ahc-pos is gone
+    assert not list(out.glob("value_surface_*.npz"))
+    foreign = tmp_path / "thesis"
+    foreign.mkdir()
+    (foreign / "chapter1.tex").write_text("")
+    for extra in ([], ["--force"]):
+        assert main(["reproduce", "--out", str(foreign), *extra, *TINY]) == 2
+        assert "holds files that are not a reproduction (chapter1.tex)" in capsys.readouterr().err
+    assert [p.name for p in foreign.iterdir()] == ["chapter1.tex"]

@@ -93,10 +93,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     out = check_output(args.out, "--out", folder=True)
     experiments = tuple(args.experiments.split(",")) if args.experiments else EXPERIMENTS
-    unknown = sorted(set(experiments) - set(EXPERIMENTS))
-    if unknown:
-        raise ConfigError(f"--experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}")
-    print(f"armrl reproduce: budget {args.budget} -> {out}")
     result = reproduce(
         out,
         budget=args.budget,
@@ -106,6 +102,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         scene_path=args.scene,
         experiments=experiments,
         table1=args.table1,
+        force=args.force,
     )
     print((out / "table2.md").read_text())
     print(f"wall time {result['wall_seconds']:.1f} s")

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from armrl.errors import ConfigError
 from armrl.learn.agents import select_lanes
 from armrl.model.data import resolve
 from armrl.model.scene import load_scene
@@ -40,8 +41,8 @@ from armrl.tools.report import (
     write_table2,
 )
 from armrl.train.presets import EXPERIMENTS, preset
-from armrl.train.runs import write_agents, write_config, write_metrics, write_summary
-from armrl.train.trainer import Trainer, evaluate
+from armrl.train.runs import clear_run, write_agents, write_config, write_metrics, write_summary
+from armrl.train.trainer import COMPILE_NOTICE, Trainer, evaluate
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,58 @@ def _done(successes: list[float], budget: Budget) -> bool:
     return cycle >= budget.min_cycles and cycle - best >= budget.patience
 
 
+OUTPUTS = (
+    "table2.md",
+    "table2.csv",
+    "metrics.csv",
+    "fig2_trajectories.png",
+    "fig3_learning.png",
+    "fig4_value_surface.png",
+    *(f"value_surface_{name}.npz" for name in EXPERIMENTS),
+)
+
+
+def prepare_out(out: Path, force: bool = False) -> None:
+    """Make ``out`` ready for a reproduction, as ``armrl train`` treats its ``--out``: a new
+    or empty folder, or, with ``force``, one that holds only an earlier reproduction, which
+    is deleted first.
+
+    Raises
+    ------
+    armrl.ConfigError
+        For a folder that holds other files (nothing is deleted), or an earlier
+        reproduction without ``force``.
+    """
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    own = {*OUTPUTS, *(f"{name}.tmp" for name in OUTPUTS)}
+    runs = out / "runs"
+    foreign = [p.name for p in out.iterdir() if p != runs and (p.name not in own or p.is_dir())]
+    if runs.exists():
+        if not runs.is_dir():
+            foreign.append("runs")
+        else:
+            foreign += [
+                f"runs/{p.name}" for p in runs.iterdir() if p.name not in EXPERIMENTS or p.is_file()
+            ]
+    if foreign:
+        raise ConfigError(
+            f"{out}: holds files that are not a reproduction ({', '.join(sorted(foreign))}); "
+            "name a new or empty folder"
+        )
+    if not force:
+        raise ConfigError(
+            f"{out} already holds a reproduction; use --force to overwrite it, or another --out"
+        )
+    if runs.is_dir():
+        for run in sorted(runs.iterdir()):
+            clear_run(run)  # refuses, deleting nothing, a run folder with other files
+            run.rmdir()
+        runs.rmdir()
+    for path in out.iterdir():
+        path.unlink()
+
+
 def reproduce(
     out: Path,
     budget: str = "quick",
@@ -78,6 +131,7 @@ def reproduce(
     experiments: tuple[str, ...] = EXPERIMENTS,
     greedy_trials: int = 1000,
     table1: bool = False,
+    force: bool = False,
     log: Callable[[str], None] = print,
 ) -> dict:
     """Run the reproduction and write its tables and figures into ``out``.
@@ -102,31 +156,54 @@ def reproduce(
         Trials per seed of the greedy evaluation.
     table1
         Table 1's parameters exactly, without armrl's deviations (for ablations).
+    force
+        Overwrite an earlier reproduction in ``out`` (:func:`prepare_out`).
     log
-        Receives one line per cycle.
+        Receives a line when it starts, one per cycle, and one at the end.
 
     Returns
     -------
     dict
         ``{"results": ..., "table2": rows, "wall_seconds": ...}``.
+
+    Raises
+    ------
+    armrl.ConfigError
+        For an unknown experiment or budget, counts below 1, a bad scene, or an ``out``
+        that :func:`prepare_out` refuses; all before any training.
     """
+    unknown = sorted(set(experiments) - set(EXPERIMENTS))
+    if unknown or not experiments:
+        raise ConfigError(f"experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}")
+    if budget not in BUDGETS:
+        raise ConfigError(f"budget: must be one of {list(BUDGETS)}, got {budget!r}")
+    for key, value in (("cycles", cycles), ("greedy_trials", greedy_trials)):
+        if value is not None and value < 1:
+            raise ConfigError(f"{key}: must be >= 1, got {value}")
     rule = BUDGETS[budget]
     if cycles is not None:
         rule = Budget(min_cycles=cycles, max_cycles=cycles, patience=0, seeds=rule.seeds)
     lanes = seeds or rule.seeds
-    out.mkdir(parents=True, exist_ok=True)
-    scene = load_scene(scene_path)
-    started = time.perf_counter()
-    results, trained = {}, {}
-    for name in experiments:
-        config = preset(
+    configs = {
+        name: preset(
             name,
             table1=table1,
             seeds=lanes,
             trials=trials,
             scene=str(resolve("scenes", scene_path).resolve()) if scene_path else "",
         )
+        for name in experiments
+    }
+    scene = load_scene(scene_path)
+    prepare_out(out, force)
+    log(f"armrl reproduce: budget {budget} -> {out}")
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    results, trained = {}, {}
+    for name, config in configs.items():
         trainer = Trainer(config, scene=scene)
+        if trainer.compiling():
+            log(f"{name:8s} {COMPILE_NOTICE.format(kind=trainer.agent.kind.upper())}")
         run_dir = out / "runs" / name
         run_dir.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()

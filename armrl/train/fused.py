@@ -45,7 +45,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from armrl.jit import kernel
+from armrl.jit import cached, kernel
 from armrl.learn import ahc, qlearning
 from armrl.learn.ahc import AHCAgent
 from armrl.learn.qlearning import QAgent
@@ -266,6 +266,12 @@ def supported(sim: BatchSim, agent) -> bool:
     """Whether :func:`run_lanes` can run this simulator and agent (the numba backend and
     armrl's own learners); otherwise use :func:`armrl.train.loop.step_loop`."""
     return sim.stepper is not None and type(agent) in (AHCAgent, QAgent)
+
+
+def compiled(agent: AHCAgent | QAgent) -> bool:
+    """Whether the kernel of ``agent``'s learner is in numba's cache (:func:`armrl.jit.cached`):
+    if not, the first :func:`run_lanes` call compiles it, which takes seconds."""
+    return cached(ahc_steps if isinstance(agent, AHCAgent) else q_steps)
 
 
 def run_lanes(

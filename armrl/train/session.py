@@ -44,7 +44,7 @@ from armrl.train.runs import (
     write_config,
     write_summary,
 )
-from armrl.train.trainer import Trainer, default_out
+from armrl.train.trainer import COMPILE_NOTICE, Trainer, default_out
 
 PROGRESS_STEPS = 2000  # control steps between two updates of the progress line
 
@@ -392,6 +392,9 @@ def run_session(
     try:
         if open_view is not None:
             view = open_view(trainer)
+        if trainer.compiling():
+            notice = COMPILE_NOTICE.format(kind=trainer.agent.kind.upper())
+            print(f"armrl train: {notice}", file=sys.stderr, flush=True)
         started = time.perf_counter()
         steps_before = trainer.total_steps
         while trainer.cycle < config.cycles:

@@ -43,6 +43,12 @@ from armrl.train.loop import (
 )
 from armrl.train.presets import TrainConfig
 
+# measured on an idle 2-core machine: 17 s for AHC, 16 s for Q, 1 s for the other control
+# mode of the same learner (docs/performance.md)
+COMPILE_NOTICE = (
+    "compiling the {kind} training kernel: once after armrl is installed or edited, about "
+    "20 s on 2 cores (longer on a busy machine); later runs load it from numba's cache"
+)
 METRIC_COLUMNS = (
     "experiment",
     "seed",
@@ -91,6 +97,11 @@ class Trainer:
         self.cycle = 0
         self.rows: list[dict] = []
         self.total_steps = 0
+
+    def compiling(self) -> bool:
+        """Whether the next cycle first compiles this learner's training kernel: the first
+        run after armrl is installed or edited (:data:`COMPILE_NOTICE`)."""
+        return fused.supported(self.sim, self.agent) and not fused.compiled(self.agent)
 
     def run_cycle(
         self, on_step: Callable[[int, int], None] | None = None, every: int = 1
