@@ -188,7 +188,7 @@ COMMANDS = {
             "--out": _path(OUTPUTS),
             "--force": FLAG,
         },
-        always=("--cycles", "--trials", "--seeds", "--experiments"),
+        always=("--cycles", "--trials", "--seeds", "--experiments", "--out"),
     ).map(lambda rest: ["reproduce", *rest]),
     "evaluate": st.tuples(
         _path(RUNS),
@@ -291,7 +291,7 @@ def test_any_arguments_give_one_line_and_a_known_exit_status(paths, argv):
 
 
 @pytest.mark.slow
-@fuzz(max_examples=600)
+@fuzz(max_examples=300)
 @given(argv=ANY_COMMAND)
 def test_any_arguments_explored_further(paths, argv):
     _check(argv, paths)

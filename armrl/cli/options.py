@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -59,6 +60,13 @@ SEED = integer(0, SEED_MAX)
 PORT = integer(1, 65535)
 
 
+def directory(text: str) -> str:
+    """An argparse type: an existing directory, returned as given (``--package-dir``)."""
+    if not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"not a directory: {text!r}")
+    return text
+
+
 class DefaultsFormatter(argparse.HelpFormatter):
     """Help that states each option's default: ``(default X)`` is appended to a help text
     that does not mention its default itself; a flag's is ``off``.  An option whose default
@@ -94,6 +102,9 @@ def check_output(path: str | os.PathLike, option: str, folder: bool = False) -> 
         raise ConfigError(f"{option} {out}: {above} is a file, not a directory")
     if not folder and above != out.parent:
         raise ConfigError(f"{option} {out}: the directory {out.parent} does not exist")
-    if not os.access(above, os.W_OK | os.X_OK):
-        raise ConfigError(f"{option} {out}: cannot write in {above}")
+    try:  # a real write: permission bits say nothing of read-only mounts, or to root
+        with tempfile.TemporaryFile(dir=above):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{option} {out}: cannot write in {above}: {exc.strerror}") from None
     return out
