@@ -339,8 +339,8 @@ MUTATIONS = [
     ),
     pytest.param(
         [(BASE_VISUAL, '<geometry><mesh filename="package://arm/base.stl"/></geometry>')],
-        "not supported",
-        id="mesh-package-uri",
+        "no package 'arm' holding 'base.stl'",
+        id="mesh-package-uri-unresolved",
     ),
     pytest.param(
         [(BASE_VISUAL, '<geometry><mesh filename="http://x.org/b.stl"/></geometry>')],

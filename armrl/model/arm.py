@@ -5,7 +5,11 @@ every fault a user can make in a file gets a :class:`~armrl.errors.URDFError`
 naming the file: entity declarations (an XML bomb fails at once), joint types
 other than ``revolute`` and ``fixed``, a branching chain, missing limits,
 non-finite numbers, moving links without mass, ``<capsule>`` tags (urdfdom
-silently drops them), and mesh paths that leave the URDF's folder.  Then the
+silently drops them), mesh paths that leave the URDF's folder, and ``package://``
+URIs that no package folder resolves (:mod:`armrl.model.packages`: ``--package-dir``,
+a scene's ``package_dirs``, ``ROS_PACKAGE_PATH``, installed description packages).
+Pinocchio then loads the very mesh files checked: the URIs are rewritten to their
+absolute paths in the XML it reads.  Then the
 Pinocchio model is checked: every joint axis must be parallel to the world z
 axis at the zero configuration, so the arm moves in the x-y plane.
 
@@ -21,6 +25,7 @@ import math
 import os
 import warnings
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +33,7 @@ import numpy as np
 import pinocchio as pin
 
 from armrl.errors import URDFError
+from armrl.model import packages
 from armrl.model.data import packaged_names, resolve
 
 MAX_URDF_BYTES = 5_000_000
@@ -114,7 +120,7 @@ def _check_origin(elem: ET.Element, what: str, path: Path) -> None:
         _floats(origin.get("rpy", "0 0 0"), 3, f"{what} origin rpy", path)
 
 
-def _check_geometry(link: ET.Element, path: Path) -> None:
+def _check_geometry(link: ET.Element, path: Path, dirs: Sequence[Path]) -> None:
     name = link.get("name")
     for tag in ("visual", "collision"):
         for k, item in enumerate(link.findall(tag)):
@@ -146,26 +152,9 @@ def _check_geometry(link: ET.Element, path: Path) -> None:
                         f"{path}: {what}: mesh collision geometry is not supported; "
                         "use cylinders, boxes or spheres"
                     )
-                _check_mesh(shape.get("filename"), what, path)
+                packages.mesh_file(shape.get("filename"), what, path, dirs)
             else:
                 raise URDFError(f"{path}: {what}: unknown shape <{shape.tag}>")
-
-
-def _check_mesh(filename: str | None, what: str, path: Path) -> None:
-    if not filename:
-        raise URDFError(f"{path}: {what}: mesh without filename")
-    if "://" in filename and not filename.startswith("file://"):
-        raise URDFError(
-            f"{path}: {what}: mesh URI {filename!r} is not supported; "
-            "give a path relative to the URDF"
-        )
-    rel = filename.removeprefix("file://")
-    folder = path.parent.resolve()
-    target = (folder / rel).resolve()
-    if os.path.isabs(rel) or not target.is_relative_to(folder):
-        raise URDFError(f"{path}: {what}: mesh path {filename!r} leaves the URDF's folder")
-    if not target.is_file():
-        raise URDFError(f"{path}: {what}: mesh file {filename!r} not found")
 
 
 def _check_inertial(link: ET.Element, path: Path) -> float:
@@ -198,7 +187,7 @@ def _check_inertial(link: ET.Element, path: Path) -> float:
     return mass
 
 
-def _check_structure(root: ET.Element, path: Path) -> None:
+def _check_structure(root: ET.Element, path: Path, dirs: Sequence[Path] = ()) -> None:
     links = {}
     for link in root.findall("link"):
         name = link.get("name")
@@ -211,7 +200,7 @@ def _check_structure(root: ET.Element, path: Path) -> None:
         raise URDFError(f"{path}: no <link> elements")
     masses = {name: _check_inertial(link, path) for name, link in links.items()}
     for link in links.values():
-        _check_geometry(link, path)
+        _check_geometry(link, path, dirs)
 
     children: dict[str, list[tuple[str, str]]] = {name: [] for name in links}
     parent_of: dict[str, str] = {}
@@ -340,6 +329,10 @@ class Arm:
         frame of a fixed leaf link on the last moving link farthest from the
         last joint; failing that, the far end of the last link's collision
         cylinder.
+    package_dirs
+        Folders searched first for the packages of ``package://`` mesh URIs, before
+        ``ROS_PACKAGE_PATH`` and the installed description packages
+        (:func:`armrl.model.packages.package_dirs`).
 
     Attributes
     ----------
@@ -349,19 +342,36 @@ class Arm:
         The moving joints and their URDF limits, as numpy arrays.
     cylinders
         The :class:`LinkCylinder` of every collision cylinder.
+    package_dirs
+        Every folder searched for ``package://`` URIs, in order.
     """
 
     def __init__(
-        self, path: str | os.PathLike, gravity=(0.0, 0.0, 0.0), tip_frame: str | None = None
+        self,
+        path: str | os.PathLike,
+        gravity=(0.0, 0.0, 0.0),
+        tip_frame: str | None = None,
+        package_dirs: Iterable[str | os.PathLike] = (),
     ) -> None:
         self.path = Path(path)
-        _check_structure(_parse_xml(self.path), self.path)
+        self.package_dirs = packages.package_dirs(package_dirs)
+        root = _parse_xml(self.path)
+        _check_structure(root, self.path, self.package_dirs)
+        xml = packages.loadable_xml(root, self.path, self.package_dirs)
+        kinds = [pin.GeometryType.COLLISION, pin.GeometryType.VISUAL]
         try:
-            model, collision, visual = pin.buildModelsFromUrdf(
-                str(self.path),
-                str(self.path.parent),
-                geometry_types=[pin.GeometryType.COLLISION, pin.GeometryType.VISUAL],
-            )
+            if xml is None:
+                model, collision, visual = pin.buildModelsFromUrdf(
+                    str(self.path), str(self.path.parent), geometry_types=kinds
+                )
+            else:  # its mesh URIs written out as the files checked
+                model = pin.buildModelFromXML(xml)
+                collision, visual = (
+                    pin.buildGeomFromUrdfString(
+                        model, xml, kind, package_dirs=[str(self.path.parent)]
+                    )
+                    for kind in kinds
+                )
         except Exception as exc:  # Pinocchio raises plain RuntimeError / ValueError
             raise URDFError(f"{self.path}: Pinocchio cannot load it: {exc}") from None
         model.gravity.linear = np.asarray(gravity, dtype=float)
@@ -590,17 +600,25 @@ class Arm:
         return f"Arm({str(self.path)!r}, joints={self.joint_names})"
 
 
-def load_arm(path: str | os.PathLike, gravity=(0.0, 0.0, 0.0), tip_frame: str | None = None) -> Arm:
+def load_arm(
+    path: str | os.PathLike,
+    gravity=(0.0, 0.0, 0.0),
+    tip_frame: str | None = None,
+    package_dirs: Iterable[str | os.PathLike] = (),
+) -> Arm:
     """Load a planar serial arm from a URDF file, or a packaged arm by name
     (``"two_link"``, ``"three_link"``: :func:`armrl.model.data.packaged_names`).
+
+    ``package://`` mesh URIs are looked up in ``package_dirs`` first, then in
+    ``ROS_PACKAGE_PATH`` and the installed description packages (:class:`Arm`).
 
     Raises
     ------
     armrl.URDFError
         If the file is missing, malformed or not a planar serial arm, or holds numbers
         no arm has (non-finite ones, origins beyond :data:`MAX_OFFSET` m, masses beyond
-        :data:`MAX_MASS` kg, inertias beyond :data:`MAX_INERTIA` kg m^2); the message
-        names the file and the fault.
+        :data:`MAX_MASS` kg, inertias beyond :data:`MAX_INERTIA` kg m^2), or a mesh URI
+        that no package folder resolves; the message names the file and the fault.
     """
     found = resolve("urdf", path)
     if not found.exists() and found.suffix == "":
@@ -608,4 +626,4 @@ def load_arm(path: str | os.PathLike, gravity=(0.0, 0.0, 0.0), tip_frame: str | 
             f"{found}: file not found, and no packaged arm has that name "
             f"({', '.join(packaged_names('urdf'))})"
         )
-    return Arm(found, gravity=gravity, tip_frame=tip_frame)
+    return Arm(found, gravity=gravity, tip_frame=tip_frame, package_dirs=package_dirs)
