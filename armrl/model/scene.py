@@ -24,6 +24,13 @@ A scene file looks like ``scenes/paper.toml``::
     center = [0.1, 0.55]
     radius = 0.12
 
+A URDF whose meshes are ``package://NAME/...`` URIs (a ROS package's, or
+example-robot-data's) finds the package folders in the scene's optional
+``package_dirs = ["dir", ...]``: folders relative to the scene file, each the package
+folder ``NAME`` itself or one that holds it (up to three levels down).  They are searched
+after ``--package-dir`` and before ``ROS_PACKAGE_PATH`` and the installed description
+packages (:mod:`armrl.model.packages`).
+
 Every key is checked: unknown keys and out-of-range values raise
 :class:`~armrl.errors.SceneError` naming the file and the key.
 """
@@ -32,6 +39,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -104,6 +112,11 @@ class SceneConfig:
     name: str = field("scene")
     urdf: str = field("", doc="the arm's URDF, relative to the scene file")
     tip_frame: str | None = field(None, doc="frame of the end effector (default: automatic)")
+    package_dirs: tuple[str, ...] = field(
+        (),
+        doc="folders of the URDF's package:// packages, relative to the scene file "
+        "(searched after --package-dir, before ROS_PACKAGE_PATH and installed packages)",
+    )
     sim: SimConfig = field(SimConfig())
     pd: PDConfig = field(PDConfig())
     goal: GoalConfig = field(GoalConfig())
@@ -129,6 +142,9 @@ class Scene:
         The :class:`~armrl.model.collision.Obstacle` tuple.
     goal
         Destination ``(2,)``.
+    package_dirs
+        The folders searched first for the URDF's ``package://`` packages: the
+        ``package_dirs`` argument, then the scene's (made absolute from ``base``).
     """
 
     def __init__(
@@ -137,6 +153,7 @@ class Scene:
         base: Path | None = None,
         path: Path | None = None,
         urdf: str | os.PathLike | None = None,
+        package_dirs: Iterable[str | os.PathLike] = (),
     ) -> None:
         where = str(path) if path else "scene"
         self.config, self.path = config, path
@@ -146,7 +163,17 @@ class Scene:
             urdf_path = resolve("urdf", config.urdf, base)
         if urdf is None and not config.urdf:
             raise SceneError(f"{where}: urdf: required key is missing")
-        self.arm: Arm = load_arm(urdf_path, gravity=config.sim.gravity, tip_frame=config.tip_frame)
+        own = [(base or Path.cwd()) / folder for folder in config.package_dirs]
+        for k, folder in enumerate(own):
+            if not folder.is_dir():
+                raise SceneError(f"{where}: package_dirs[{k}]: {folder} is not a directory")
+        self.package_dirs = (*map(Path, package_dirs), *own)
+        self.arm: Arm = load_arm(
+            urdf_path,
+            gravity=config.sim.gravity,
+            tip_frame=config.tip_frame,
+            package_dirs=self.package_dirs,
+        )
         self.obstacles = tuple(_obstacle(o, k, where) for k, o in enumerate(config.obstacles))
         names = [o.name for o in self.obstacles]
         if len(set(names)) != len(names):
@@ -201,6 +228,7 @@ def scene_from_table(
     base: Path | None = None,
     path: Path | None = None,
     urdf: str | os.PathLike | None = None,
+    package_dirs: Iterable[str | os.PathLike] = (),
 ) -> Scene:
     """Build a :class:`Scene` from a TOML table (see the module docstring)."""
     where = str(path) if path else "scene"
@@ -210,11 +238,13 @@ def scene_from_table(
         raise SceneError(f"{where}: {exc}") from None
     except ConfigError as exc:  # pragma: no cover - from_table raises the requested class
         raise SceneError(f"{where}: {exc}") from None
-    return Scene(config, base=base, path=path, urdf=urdf)
+    return Scene(config, base=base, path=path, urdf=urdf, package_dirs=package_dirs)
 
 
 def load_scene(
-    path: str | os.PathLike | None = None, urdf: str | os.PathLike | None = None
+    path: str | os.PathLike | None = None,
+    urdf: str | os.PathLike | None = None,
+    package_dirs: Iterable[str | os.PathLike] = (),
 ) -> Scene:
     """Load a scene file, or a packaged scene by name (default: ``"paper"``).
 
@@ -224,6 +254,9 @@ def load_scene(
         The TOML scene file, or a packaged scene's name (``"paper"``, ``"three_link"``).
     urdf
         Use this URDF (or packaged arm, by name) instead of the one the scene names.
+    package_dirs
+        Folders searched first for the URDF's ``package://`` packages (``--package-dir``),
+        before the scene's ``package_dirs``.
 
     Raises
     ------
@@ -239,4 +272,6 @@ def load_scene(
             f"({', '.join(packaged_names('scenes'))})"
         )
     table = read_toml(path, SceneError)
-    return scene_from_table(table, base=path.parent, path=path, urdf=urdf)
+    return scene_from_table(
+        table, base=path.parent, path=path, urdf=urdf, package_dirs=package_dirs
+    )
