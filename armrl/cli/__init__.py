@@ -2,8 +2,9 @@
 
 Commands
 --------
-``armrl info [--scene FILE] [--urdf FILE]``
-    Describe an arm and its scene.
+``armrl info [--scene FILE] [--urdf FILE] [--package-dir DIR]``
+    Describe an arm and its scene; ``--package-dir`` (repeatable, on every command that
+    takes ``--urdf`` or ``--scene``) holds the packages of the URDF's ``package://`` meshes.
 ``armrl demo [--scene FILE] [--control torque|position] [--steps N]``
     Run a random policy in the environment and print what happened.
 ``armrl train EXPERIMENT [options]``

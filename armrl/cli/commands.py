@@ -100,6 +100,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         trials=args.trials,
         scene_path=args.scene,
+        package_dirs=tuple(args.package_dir or ()),
         experiments=experiments,
         table1=args.table1,
         force=args.force,
@@ -135,7 +136,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     """``armrl info``: describe an arm and its scene."""
     from armrl.model.scene import load_scene
 
-    scene = load_scene(args.scene, urdf=args.urdf)
+    scene = load_scene(args.scene, urdf=args.urdf, package_dirs=args.package_dir or ())
     arm = scene.arm
     print(f"scene {scene.config.name} ({scene.path})")
     print(f"arm {arm.path}: {arm.n_joints} joints {arm.joint_names}")
@@ -164,8 +165,9 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     """``armrl demo``: a random policy in the environment."""
     from armrl.envs.arm_env import ArmEnv
+    from armrl.model.scene import load_scene
 
-    env = ArmEnv(args.scene, control=args.control)
+    env = ArmEnv(load_scene(args.scene, package_dirs=args.package_dir or ()), control=args.control)
     obs, info = env.reset(seed=args.seed)
     events: dict = {}
     trials, steps = 0, 0
@@ -217,6 +219,7 @@ def cmd_crosscheck(args: argparse.Namespace) -> int:
         report = run_crosscheck(
             scene=args.scene,
             urdf=args.urdf,
+            package_dirs=args.package_dir or (),
             trajectories=args.trajectories,
             seconds=args.seconds,
             seed=args.seed,

@@ -14,7 +14,15 @@ import dataclasses
 from typing import NoReturn
 
 from armrl.cli import commands
-from armrl.cli.options import PORT, POSITIVE, SEED, DefaultsFormatter, integer, number
+from armrl.cli.options import (
+    PORT,
+    POSITIVE,
+    SEED,
+    DefaultsFormatter,
+    directory,
+    integer,
+    number,
+)
 
 EXIT_STATUS = (
     "exit status: 0 when the work is done; 2 for bad input (a usage error, a bad "
@@ -26,6 +34,11 @@ EXIT_STATUS = (
 HOST_HELP = "address the viewer listens on (127.0.0.1: this machine only)"
 SCENE_HELP = "scene file or packaged scene name (default: the packaged paper scene)"
 URDF_HELP = "URDF file or packaged arm name, instead of the scene's arm (default: the scene's)"
+PACKAGE_DIR_HELP = (
+    "folder that holds (or is) the package NAME of the URDF's package://NAME/... mesh URIs, "
+    "searched before the scene's package_dirs (repeatable; default: none; ROS_PACKAGE_PATH "
+    "and installed description packages are searched too)"
+)
 
 
 class Parser(argparse.ArgumentParser):
@@ -38,6 +51,13 @@ class Parser(argparse.ArgumentParser):
 
 def _parser(sub, name: str, help: str, **kwargs) -> argparse.ArgumentParser:
     return sub.add_parser(name, help=help, formatter_class=DefaultsFormatter, **kwargs)
+
+
+def _package_dir(p: argparse.ArgumentParser) -> None:
+    """``--package-dir DIR``, repeatable, on every subcommand that loads a URDF."""
+    p.add_argument(
+        "--package-dir", action="append", type=directory, metavar="DIR", help=PACKAGE_DIR_HELP
+    )
 
 
 def _train(sub) -> None:
@@ -62,6 +82,7 @@ def _train(sub) -> None:
         p.add_argument(f"--{name}", type=integer(), help=f"{doc}; default {default}, or --config's")
     p.add_argument("--scene", help=SCENE_HELP)
     p.add_argument("--urdf", help=URDF_HELP)
+    _package_dir(p)
     p.add_argument("--config", help="TOML file of overrides of the preset (default: none)")
     p.add_argument(
         "--table1",
@@ -105,6 +126,7 @@ def _reproduce(sub) -> None:
     p.add_argument("--seeds", type=POSITIVE, help="learners per experiment (default 4)")
     p.add_argument("--trials", type=POSITIVE, default=5000, help="trials per cycle")
     p.add_argument("--scene", help=SCENE_HELP)
+    _package_dir(p)
     p.add_argument(
         "--experiments",
         help="comma-separated subset, e.g. ahc-pos,ahc-tor (default: all four)",
@@ -156,6 +178,7 @@ def _crosscheck(sub) -> None:
         help="an arm alone, with random obstacles for the collision part (default: --scene's)",
     )
     source.add_argument("--scene", help=SCENE_HELP)
+    _package_dir(p)
     p.add_argument(
         "--trajectories",
         type=POSITIVE,
@@ -222,6 +245,7 @@ def _basics(sub) -> None:
     p = _parser(sub, "info", "describe an arm and its scene")
     p.add_argument("--scene", help=SCENE_HELP)
     p.add_argument("--urdf", help=URDF_HELP)
+    _package_dir(p)
     p.set_defaults(func=commands.cmd_info)
 
     p = _parser(sub, "urdf", "write planar-arm URDFs")
@@ -238,6 +262,7 @@ def _basics(sub) -> None:
 
     p = _parser(sub, "demo", "run a random policy in the environment")
     p.add_argument("--scene", help=SCENE_HELP)
+    _package_dir(p)
     p.add_argument(
         "--control", choices=("torque", "position"), default="torque", help="control mode"
     )

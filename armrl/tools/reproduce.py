@@ -128,6 +128,7 @@ def reproduce(
     seeds: int | None = None,
     trials: int = 5000,
     scene_path: str | None = None,
+    package_dirs: tuple[str, ...] = (),
     experiments: tuple[str, ...] = EXPERIMENTS,
     greedy_trials: int = 1000,
     table1: bool = False,
@@ -150,6 +151,9 @@ def reproduce(
         Trials per cycle (the paper's 5000).
     scene_path
         Scene file (default: the packaged ``scenes/paper.toml``).
+    package_dirs
+        Folders searched first for the URDF's ``package://`` packages (``--package-dir``),
+        recorded in each run's configuration as absolute paths.
     experiments
         Which of the four to run.
     greedy_trials
@@ -191,10 +195,11 @@ def reproduce(
             seeds=lanes,
             trials=trials,
             scene=str(resolve("scenes", scene_path).resolve()) if scene_path else "",
+            package_dirs=tuple(str(Path(folder).resolve()) for folder in package_dirs),
         )
         for name in experiments
     }
-    scene = load_scene(scene_path)
+    scene = load_scene(scene_path, package_dirs=package_dirs)
     prepare_out(out, force)
     log(f"armrl reproduce: budget {budget} -> {out}")
     out.mkdir(parents=True, exist_ok=True)

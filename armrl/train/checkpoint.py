@@ -187,6 +187,7 @@ def restore_checkpoint(run: Path, trainer: Trainer) -> float:
                 f"{path}: format version {version}, this armrl reads version {FORMAT_VERSION}"
             )
         saved = without_other_learner(json.loads(str(arrays["config"])))
+        saved.setdefault("package_dirs", [])  # written before the key existed: none given
         diffs = config_differences(saved, to_table(trainer.config))
         if diffs:
             raise CheckpointError(

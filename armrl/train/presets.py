@@ -50,6 +50,9 @@ class TrainConfig:
     threads: int = field(1, ge=1, le=64, doc="threads for Pinocchio's batched calls")
     scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
     urdf: str = field("", doc="URDF to use instead of the scene's")
+    package_dirs: tuple[str, ...] = field(
+        (), doc="folders searched first for the URDF's package:// packages (--package-dir)"
+    )
     agent: AgentConfig = field(AHCConfig(), doc="the learner: [agent] kind = 'ahc' or 'q'")
 
     def __post_init__(self) -> None:

@@ -202,7 +202,9 @@ def _resolved(trainer: Trainer) -> dict:
 def load_run(run: Path) -> tuple[TrainConfig, Scene, object]:
     """``(config, scene, agents)`` of a finished run directory."""
     config = read_config(run)
-    scene = load_scene(config.scene or None, urdf=config.urdf or None)
+    scene = load_scene(
+        config.scene or None, urdf=config.urdf or None, package_dirs=config.package_dirs
+    )
     return config, scene, load_agents(run, config, scene)
 
 

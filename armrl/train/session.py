@@ -64,6 +64,9 @@ class TrainOptions:
         Values of the config keys of the same names.
     scene, urdf
         Files that replace the preset's scene and arm.
+    package_dir
+        Folders of the URDF's ``package://`` packages (``--package-dir``), recorded in the
+        run's ``package_dirs`` as absolute paths.
     config
         A TOML file of overrides of the experiment's preset.
     table1
@@ -85,6 +88,7 @@ class TrainOptions:
     threads: int | None = None
     scene: str | Path | None = None
     urdf: str | Path | None = None
+    package_dir: list[str] | None = None
     config: str | Path | None = None
     table1: bool = False
     set: list[str] | None = None
@@ -141,6 +145,8 @@ def train_config(options: TrainOptions) -> TrainConfig:
     for name, kind in (("scene", "scenes"), ("urdf", "urdf")):  # relative to here: resolved
         if getattr(options, name):  # a packaged arm or scene may be named
             table[name] = str(resolve(kind, getattr(options, name)).resolve())
+    if options.package_dir:  # so that evaluate, view and --resume find them from anywhere
+        table["package_dirs"] = [str(Path(folder).resolve()) for folder in options.package_dir]
     for assignment in options.set or []:
         apply_override(table, assignment)
     return config_from_table(table, options.experiment, table1=options.table1)
@@ -156,6 +162,7 @@ RESUME_FIXED = {
     "threads": "--threads",
     "scene": "--scene",
     "urdf": "--urdf",
+    "package_dir": "--package-dir",
     "config": "--config",
     "table1": "--table1",
     "set": "--set",

@@ -86,7 +86,9 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, scene: Scene | None = None) -> None:
         self.config = config
-        self.scene = scene or load_scene(config.scene or None, urdf=config.urdf or None)
+        self.scene = scene or load_scene(
+            config.scene or None, urdf=config.urdf or None, package_dirs=config.package_dirs
+        )
         self.seeds = config.seed + np.arange(config.seeds)
         self.sim = BatchSim(self.scene, config.seeds, config.control, config.threads)
         arm = self.scene.arm

@@ -127,9 +127,12 @@ def check_dynamics(
     with tempfile.TemporaryDirectory(prefix="armrl-crosscheck-") as folder:
         path = dynamics_copy(scene.arm.path, Path(folder))
         free_cfg = dataclasses.replace(
-            cfg, obstacles=(), sim=dataclasses.replace(cfg.sim, max_steps=10**12)
+            cfg,
+            obstacles=(),
+            package_dirs=(),  # relative to the scene file: the scene's whole list instead
+            sim=dataclasses.replace(cfg.sim, max_steps=10**12),
         )
-        free = Scene(free_cfg, path=scene.path, urdf=path)
+        free = Scene(free_cfg, path=scene.path, urdf=path, package_dirs=scene.package_dirs)
         arm, n, effort = free.arm, free.arm.n_joints, free.arm.effort
         q0 = sample_q(scene.arm, rng, trajectories)
         dq0 = rng.uniform(-START_SPEED, START_SPEED, (trajectories, n))

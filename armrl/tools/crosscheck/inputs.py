@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -13,10 +14,13 @@ from armrl.model.collision import Obstacle
 from armrl.model.scene import Scene, scene_from_table
 
 
-def scene_for_urdf(urdf: str | os.PathLike) -> Scene:
-    """A scene of the URDF alone: no obstacles, default timing and gains, a reachable goal."""
-    urdf = Path(urdf)
-    arm = load_arm(urdf)
+def scene_for_urdf(
+    urdf: str | os.PathLike, package_dirs: Iterable[str | os.PathLike] = ()
+) -> Scene:
+    """A scene of the URDF alone: no obstacles, default timing and gains, a reachable goal;
+    ``package_dirs`` are searched first for its ``package://`` packages."""
+    urdf, package_dirs = Path(urdf), tuple(package_dirs)
+    arm = load_arm(urdf, package_dirs=package_dirs)
     inner, outer = arm.reach()
     goal = arm.base_xy + np.array([(inner + outer) / 2, 0.0])
     table = {
@@ -24,7 +28,7 @@ def scene_for_urdf(urdf: str | os.PathLike) -> Scene:
         "urdf": urdf.name,
         "goal": {"position": goal.tolist(), "tolerance": 0.01},
     }
-    return scene_from_table(table, base=urdf.parent)
+    return scene_from_table(table, base=urdf.parent, package_dirs=package_dirs)
 
 
 def random_obstacles(arm: Arm, rng: np.random.Generator, count: int = 3) -> tuple[Obstacle, ...]:

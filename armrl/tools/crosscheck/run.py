@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from armrl.tools.crosscheck.report import Tolerances, failures
 def run_crosscheck(
     scene: Scene | str | os.PathLike | None = None,
     urdf: str | os.PathLike | None = None,
+    package_dirs: Iterable[str | os.PathLike] = (),
     trajectories: int = 8,
     seconds: float = 1.0,
     seed: int = 0,
@@ -37,6 +39,9 @@ def run_crosscheck(
         ``urdf`` alone (:func:`scene_for_urdf`), or the packaged default scene.
     urdf
         With ``scene``: use this URDF instead of the scene's.
+    package_dirs
+        Folders searched first for the URDF's ``package://`` packages
+        (:func:`armrl.model.packages.package_dirs`); not with a Scene object.
     trajectories
         Random start states ``K`` (lanes of the batch).
     seconds
@@ -64,12 +69,12 @@ def run_crosscheck(
     if trajectories < 1 or configurations < 1 or not seconds > 0:
         raise ValueError("trajectories, configurations and seconds must be positive")
     if isinstance(scene, Scene):
-        if urdf is not None:
-            raise ValueError("give a Scene object or a URDF override, not both")
+        if urdf is not None or tuple(package_dirs):
+            raise ValueError("give a Scene object or a URDF and package folders, not both")
     elif scene is None and urdf is not None:
-        scene = scene_for_urdf(urdf)
+        scene = scene_for_urdf(urdf, package_dirs)
     else:
-        scene = load_scene(scene, urdf=urdf)
+        scene = load_scene(scene, urdf=urdf, package_dirs=package_dirs)
     mujoco = load_mujoco() if use_mujoco else None
     rng = np.random.default_rng(seed)
     report: dict = {
