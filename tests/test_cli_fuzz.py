@@ -95,6 +95,7 @@ OUTPUTS = [
 SCENES = ["paper", "three_link", "nonsense", "bad_toml", "a_file", "missing", "empty"]
 ARMS = ["two_link", "three_link", "nonsense", "system_file", "bad_toml", "empty"]
 RUNS = ["run", "corrupt", "broken", "empty", "missing", "a_file", "foreign"]
+PACKAGE_DIRS = ["empty", "missing", "a_file"]  # --package-dir: an existing folder first
 
 
 def _path(names: list[str]):
@@ -127,9 +128,13 @@ def _values(valid, invalid=()):
 FLAG = st.just(True)
 COMMANDS = {
     "info": st.just(["info"]).flatmap(
-        lambda head: _options({"--scene": _path(SCENES), "--urdf": _path(ARMS)}).map(
-            lambda rest: head + rest
-        )
+        lambda head: _options(
+            {
+                "--scene": _path(SCENES),
+                "--urdf": _path(ARMS),
+                "--package-dir": _path(PACKAGE_DIRS),
+            }
+        ).map(lambda rest: head + rest)
     ),
     "urdf": _options(
         {
@@ -163,6 +168,7 @@ COMMANDS = {
                 "--threads": _values(["1", "2"], ["0", "65", "x"]),
                 "--scene": _path(SCENES),
                 "--urdf": _path(ARMS),
+                "--package-dir": _path(PACKAGE_DIRS),
                 "--config": _path(["bad_toml", "missing", "a_file", "run"]),
                 "--set": _values(["agent.beta=0.001"], ["agent.beta=x", "nokey", "a.b.c=1"]),
                 "--out": _path(OUTPUTS),
