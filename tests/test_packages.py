@@ -231,6 +231,21 @@ def test_file_uri_is_read_from_the_urdf_folder(tmp_path: Path, no_env, monkeypat
     )
 
 
+def test_crosscheck_gives_pybullet_the_resolved_meshes(workspace: Path) -> None:
+    """PyBullet resolves no package:// URI: it reads a copy with absolute mesh paths."""
+    from armrl.tools.crosscheck import run_crosscheck
+
+    report = run_crosscheck(
+        urdf=workspace / "arm" / "arm.urdf",
+        package_dirs=[workspace / "ws"],
+        trajectories=2,
+        seconds=0.05,
+        configurations=20,
+        use_mujoco=False,
+    )
+    assert report["failures"] == []
+
+
 # -- scenes and the command line ----------------------------------------------------------------
 def write_scene(folder: Path, urdf: str, dirs: list[str]) -> Path:
     listed = ", ".join(f'"{d}"' for d in dirs)

@@ -246,24 +246,30 @@ def mesh_file(filename: str | None, what: str, path: Path, dirs: Sequence[Path])
     return folder / rel
 
 
-def loadable_xml(root: ET.Element, path: Path, dirs: Sequence[Path]) -> str | None:
+def loadable_xml(
+    root: ET.Element, path: Path, dirs: Sequence[Path], absolute: bool = False
+) -> str | None:
     """The URDF ``root`` (of file ``path``) as XML for Pinocchio, every mesh URI of its
     links (``package://``, ``file://``) replaced in place by the absolute path of the file
     (:func:`mesh_file`, with ``dirs``); ``None`` when it has no URI, and Pinocchio reads the
-    file itself.
+    file itself.  With ``absolute``, the meshes given as relative paths are made absolute
+    too (for a copy written in another folder, such as the one PyBullet reads).
 
     Pinocchio finds ``package://NAME/rest`` only as ``DIR/NAME/rest`` of its
     ``package_dirs``, not in a package folder named by ``ROS_PACKAGE_PATH`` or lying
     deeper in one, and reads ``file://`` paths from the working directory: with the
     paths written out it loads exactly the files checked here.
     """
-    changed = False
-    for link in root.findall("link"):
-        for tag in ("visual", "collision"):
-            for mesh in link.findall(f"{tag}/geometry/mesh"):
-                filename = mesh.get("filename", "")
-                if "://" in filename:
-                    what = f"link '{link.get('name')}' {tag}"
-                    mesh.set("filename", str(mesh_file(filename, what, path, dirs)))
-                    changed = True
-    return ET.tostring(root, encoding="unicode") if changed else None
+    meshes = [
+        (f"link '{link.get('name')}' {tag}", mesh)
+        for link in root.findall("link")
+        for tag in ("visual", "collision")
+        for mesh in link.findall(f"{tag}/geometry/mesh")
+    ]
+    if not any("://" in mesh.get("filename", "") for _, mesh in meshes):
+        return None
+    for what, mesh in meshes:
+        filename = mesh.get("filename", "")
+        if "://" in filename or absolute:
+            mesh.set("filename", str(mesh_file(filename, what, path, dirs)))
+    return ET.tostring(root, encoding="unicode")

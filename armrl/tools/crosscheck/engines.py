@@ -9,6 +9,7 @@ import contextlib
 import ctypes
 import os
 import sys
+import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from armrl.model.arm import Arm
+from armrl.model.packages import loadable_xml
 
 WIDE_LIMIT = 1000.0  # rad: joint limits of the dynamics copy
 BULLET_MAX_SPEED = 1e4  # rad/s: PyBullet's joint-speed clamp (default 100), out of the way
@@ -87,6 +89,17 @@ def _pybullet():
     return pybullet
 
 
+def _bullet_urdf(path: Path, arm: Arm, folder: Path) -> Path:
+    """``path``, or, when it names meshes by URI, a copy in ``folder`` whose mesh files are
+    all absolute paths (PyBullet resolves no ``package://`` URI)."""
+    xml = loadable_xml(ET.parse(path).getroot(), path, arm.package_dirs, absolute=True)
+    if xml is None:
+        return path
+    copy = folder / path.name
+    copy.write_text(xml)
+    return copy
+
+
 class Bullet:
     """A PyBullet client holding the arm, set up so that its dynamics are the URDF's.
 
@@ -98,9 +111,9 @@ class Bullet:
         self.p = p = _pybullet()
         self.client = c = p.connect(p.DIRECT)
         try:
-            with _quiet():
+            with _quiet(), tempfile.TemporaryDirectory(prefix="armrl-bullet-") as folder:
                 self.body = p.loadURDF(
-                    str(path),
+                    str(_bullet_urdf(path, arm, Path(folder))),
                     useFixedBase=True,
                     flags=p.URDF_USE_INERTIA_FROM_FILE | p.URDF_USE_IMPLICIT_CYLINDER,
                     physicsClientId=c,
