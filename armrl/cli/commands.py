@@ -134,17 +134,23 @@ def cmd_urdf_make(args: argparse.Namespace) -> int:
 
 def cmd_info(args: argparse.Namespace) -> int:
     """``armrl info``: describe an arm and its scene."""
+    from armrl.model.plane import describe
     from armrl.model.scene import load_scene
 
     scene = load_scene(args.scene, urdf=args.urdf, package_dirs=args.package_dir or ())
     arm = scene.arm
     print(f"scene {scene.config.name} ({scene.path})")
     print(f"arm {arm.path}: {arm.n_joints} joints {arm.joint_names}")
+    print(f"plane: {describe(arm.plane)}")
+    g = arm.model.gravity.linear
+    print(f"gravity {arm.gravity.tolist()} m/s^2 (world); in the plane ({g[0]:.4g}, {g[1]:.4g})")
     for k, name in enumerate(arm.joint_names):
-        print(
-            f"  {name}: limits [{arm.lower[k]:+.3f}, {arm.upper[k]:+.3f}] rad, "
-            f"effort {arm.effort[k]:g} Nm"
+        limits = (
+            "no limits (angle kept in [-pi, pi))"
+            if arm.continuous[k]
+            else f"limits [{arm.lower[k]:+.3f}, {arm.upper[k]:+.3f}] rad"
         )
+        print(f"  {name}: {limits}, effort {arm.effort[k]:g} Nm")
     inner, outer = arm.reach()
     print(
         f"reach {inner:.3f} m to {outer:.3f} m; goal {scene.goal.tolist()} "

@@ -35,6 +35,7 @@ import pinocchio as pin
 from armrl.errors import URDFError
 from armrl.model import packages
 from armrl.model.data import packaged_names, resolve
+from armrl.model.plane import plane_of, to_plane_frame, world_axes
 
 MAX_URDF_BYTES = 5_000_000
 # beyond these a URDF describes no arm, and the numbers would overflow on the way
@@ -42,6 +43,7 @@ MAX_OFFSET = 1e3  # metres from an origin's frame
 MAX_MASS = 1e6  # kg per link
 MAX_INERTIA = 1e6  # kg m^2, each component of a link's inertia tensor
 _AXIS_TOL = 1e-9
+GRAVITY = (0.0, 0.0, -9.81)  # the world's, m/s^2
 
 
 @dataclass(frozen=True)
@@ -213,11 +215,12 @@ def _check_structure(root: ET.Element, path: Path, dirs: Sequence[Path] = ()) ->
         if name in joint_names:
             raise URDFError(f"{path}: duplicate joint '{name}'")
         joint_names.add(name)
-        if kind not in ("revolute", "fixed"):
+        if kind not in ("revolute", "continuous", "fixed"):
             raise URDFError(
                 f"{path}: joint '{name}' has type '{kind}'; armrl supports planar "
-                "arms of 'revolute' (with limits) and 'fixed' joints only"
+                "arms of 'revolute', 'continuous' and 'fixed' joints only"
             )
+        kind = "fixed" if kind == "fixed" else "revolute"  # continuous: unlimited revolute
         par, chi = joint.find("parent"), joint.find("child")
         if par is None or chi is None:
             raise URDFError(f"{path}: joint '{name}' needs <parent> and <child>")
@@ -241,15 +244,22 @@ def _check_structure(root: ET.Element, path: Path, dirs: Sequence[Path] = ()) ->
             if size > 1e150:  # urdfdom's normalisation would overflow to a zero axis
                 raise URDFError(f"{path}: joint '{name}': axis {xyz} is too large to normalise")
             limit = joint.find("limit")
-            if limit is None:
+            continuous = joint.get("type") == "continuous"
+            if limit is None and not continuous:
                 raise URDFError(f"{path}: joint '{name}': revolute joint without <limit>")
-            lo = _number(limit, "lower", f"joint '{name}' limit", path)
-            hi = _number(limit, "upper", f"joint '{name}' limit", path)
-            if not lo < hi:
-                raise URDFError(f"{path}: joint '{name}': limit lower {lo} is not below upper {hi}")
-            for attr in ("effort", "velocity"):  # urdfdom requires both
-                if _number(limit, attr, f"joint '{name}' limit", path) <= 0:
-                    raise URDFError(f"{path}: joint '{name}': limit {attr} must be > 0")
+            if not continuous:
+                lo = _number(limit, "lower", f"joint '{name}' limit", path)
+                hi = _number(limit, "upper", f"joint '{name}' limit", path)
+                if lo > hi:
+                    raise URDFError(
+                        f"{path}: joint '{name}': limit lower {lo} is not below upper {hi}"
+                    )
+            for attr in ("effort", "velocity") if limit is not None else ():
+                # urdfdom requires both of a revolute joint; 0: none given
+                if limit.get(attr) is None and continuous:
+                    continue
+                if _number(limit, attr, f"joint '{name}' limit", path) < 0:
+                    raise URDFError(f"{path}: joint '{name}': limit {attr} must be >= 0")
             moved.append((name, c))
     roots = [name for name in links if name not in parent_of]
     if len(roots) != 1:
@@ -269,6 +279,39 @@ def _check_structure(root: ET.Element, path: Path, dirs: Sequence[Path] = ()) ->
                 "(add an <inertial> with mass > 0)"
             )
     _check_chain(order, children, path)
+
+
+def _unlimit(root: ET.Element, path: Path) -> list[str]:
+    """Make every joint without limits a revolute joint of range ``[-pi, pi]``, in place;
+    return their names.
+
+    Those are ``continuous`` joints, and ``revolute`` ones whose limits give no range
+    (``lower == upper``, as exporters write ``0 0`` for "none"), with a warning.  For
+    Pinocchio they are then revolute joints with one coordinate, the angle (not its
+    ``(cos, sin)`` pair), which armrl keeps in ``[-pi, pi)`` (:attr:`Arm.continuous`).
+    """
+    names = []
+    for joint in root.findall("joint"):
+        limit = joint.find("limit")
+        if joint.get("type") == "revolute":
+            if float(limit.get("lower")) != float(limit.get("upper")):
+                continue
+            warnings.warn(
+                f"{path}: joint '{joint.get('name')}': its limits lower = upper = "
+                f"{limit.get('lower')} give no range; it is taken as a joint without limits",
+                stacklevel=4,
+            )
+        elif joint.get("type") != "continuous":
+            continue
+        if limit is None:
+            limit = ET.SubElement(joint, "limit")
+        joint.set("type", "revolute")
+        limit.set("lower", repr(-math.pi))
+        limit.set("upper", repr(math.pi))
+        for attr in ("effort", "velocity"):
+            limit.set(attr, limit.get(attr, "0"))
+        names.append(joint.get("name"))
+    return names
 
 
 def _tree_order(root: str, children: dict[str, list[tuple[str, str]]]) -> list[str]:
@@ -322,8 +365,9 @@ class Arm:
     path
         The URDF file.  Prefer :func:`load_arm`.
     gravity
-        World gravity ``(3,)`` in m/s^2.  Zero by default: the arm moves in the
-        horizontal plane, where gravity does no work anyway.
+        World gravity ``(3,)`` in m/s^2, world -z by default.  Its part in the arm's
+        plane acts on the arm: none for an arm in the horizontal plane, all of it for an
+        arm in a vertical one.
     tip_frame
         Name of the frame whose origin is the end effector.  By default the
         frame of a fixed leaf link on the last moving link farthest from the
@@ -337,9 +381,19 @@ class Arm:
     Attributes
     ----------
     model, collision_model, visual_model
-        Pinocchio's kinematic model and geometry models.
+        Pinocchio's kinematic model and geometry models, in the plane frame.
+    plane
+        The rotation ``(3, 3)`` from world to plane coordinates (:mod:`armrl.model.plane`):
+        the identity for an arm whose axes are along world z.
+    gravity
+        World gravity ``(3,)``; ``model.gravity`` holds it in plane coordinates.
     n_joints, joint_names, lower, upper, effort, velocity_limit
-        The moving joints and their URDF limits, as numpy arrays.
+        The moving joints and their URDF limits, as numpy arrays; an effort or velocity
+        of 0 is one the URDF does not give (a scene fills in the effort: ``sim.max_torque``).
+    continuous
+        ``(n,)`` bool: joints without limits (``continuous``, or revolute with
+        ``lower == upper``).  Their angles are kept in ``[-pi, pi)``, the range ``lower``
+        and ``upper`` give them; they have no joint-limit events.
     cylinders
         The :class:`LinkCylinder` of every collision cylinder.
     package_dirs
@@ -349,7 +403,7 @@ class Arm:
     def __init__(
         self,
         path: str | os.PathLike,
-        gravity=(0.0, 0.0, 0.0),
+        gravity=GRAVITY,
         tip_frame: str | None = None,
         package_dirs: Iterable[str | os.PathLike] = (),
     ) -> None:
@@ -357,7 +411,10 @@ class Arm:
         self.package_dirs = packages.package_dirs(package_dirs)
         root = _parse_xml(self.path)
         _check_structure(root, self.path, self.package_dirs)
+        unlimited = _unlimit(root, self.path)
         xml = packages.loadable_xml(root, self.path, self.package_dirs)
+        if xml is None and unlimited:
+            xml = ET.tostring(root, encoding="unicode")
         kinds = [pin.GeometryType.COLLISION, pin.GeometryType.VISUAL]
         try:
             if xml is None:
@@ -374,7 +431,11 @@ class Arm:
                 )
         except Exception as exc:  # Pinocchio raises plain RuntimeError / ValueError
             raise URDFError(f"{self.path}: Pinocchio cannot load it: {exc}") from None
-        model.gravity.linear = np.asarray(gravity, dtype=float)
+        self._check_joints(model)
+        self.plane = plane_of(model, self.path)  # world -> plane coordinates (armrl.model.plane)
+        to_plane_frame(model, [collision, visual], self.plane)
+        self.gravity = np.asarray(gravity, dtype=float)  # in the world frame
+        model.gravity.linear = self.plane @ self.gravity
         self.model, self.collision_model, self.visual_model = model, collision, visual
         self.data = model.createData()
         self.n_joints = model.nv
@@ -383,6 +444,7 @@ class Arm:
         self.upper = model.upperPositionLimit.copy()
         self.effort = model.effortLimit.copy()
         self.velocity_limit = model.velocityLimit.copy()
+        self.continuous = np.array([name in unlimited for name in self.joint_names], dtype=bool)
         self._placements = [model.jointPlacements[j] for j in range(1, model.njoints)]
         self._rot0 = np.array([p.rotation for p in self._placements])
         self._pos0 = np.array([p.translation for p in self._placements])
@@ -399,27 +461,28 @@ class Arm:
             )
 
     # -- model checks ---------------------------------------------------------------------------
-    def _check_planar(self) -> np.ndarray:
-        model = self.model
+    def _check_joints(self, model: pin.Model) -> None:
+        """One degree of freedom per joint, in one chain (before the plane is found)."""
         if model.nq != model.nv or model.njoints - 1 != model.nv:
             raise URDFError(f"{self.path}: expected one degree of freedom per joint")
         for j in range(1, model.njoints):
             if model.parents[j] != j - 1:
                 raise URDFError(f"{self.path}: joints do not form one chain")
+
+    def _check_planar(self) -> np.ndarray:
+        """The joints' local axes, checked to be along the plane frame's z; and that each
+        joint moves mass with inertia about its axis."""
+        model = self.model
         data = model.createData()
-        q0 = pin.neutral(model)
-        # eigenpy hands a 6 x 1 Jacobian (a one-joint arm) back as a vector
-        jac = np.asarray(pin.computeJointJacobians(model, data, q0)).reshape(6, model.nv)
+        pin.forwardKinematics(model, data, pin.neutral(model))
         axes = []
-        for k in range(model.nv):
-            w = jac[3:, k]
+        for k, w in enumerate(world_axes(model)):
             if abs(abs(w[2]) - 1.0) > _AXIS_TOL or np.linalg.norm(w[:2]) > _AXIS_TOL:
-                raise URDFError(
+                raise URDFError(  # plane_of has made every axis parallel to z: a bug if here
                     f"{self.path}: joint '{model.names[k + 1]}' turns about "
-                    f"{np.round(w, 6).tolist()} in the world frame, not about z: "
-                    "the arm is not planar"
+                    f"{np.round(w, 6).tolist()} in the plane frame, not about its z"
                 )
-            # the joint's local axis: world axis rotated back into the joint frame
+            # the joint's local axis: the axis rotated back into the joint frame
             axes.append(data.oMi[k + 1].rotation.T @ w)
         inertias = model.inertias
         for j in range(1, model.njoints):
@@ -602,7 +665,7 @@ class Arm:
 
 def load_arm(
     path: str | os.PathLike,
-    gravity=(0.0, 0.0, 0.0),
+    gravity=GRAVITY,
     tip_frame: str | None = None,
     package_dirs: Iterable[str | os.PathLike] = (),
 ) -> Arm:

@@ -59,8 +59,13 @@ class SimConfig:
     dt: float = field(0.005, gt=0.0, le=0.1, doc="integration time step (s)")
     substeps: int = field(10, ge=1, le=1000, doc="integration steps per control step")
     max_steps: int = field(100, ge=1, doc="control steps before a trial is truncated")
-    gravity: tuple[float, float, float] = field((0.0, 0.0, 0.0), doc="world gravity (m/s^2)")
+    gravity: tuple[float, float, float] = field(
+        (0.0, 0.0, -9.81), doc="world gravity (m/s^2); its part in the arm's plane acts on it"
+    )
     max_speed: float = field(100.0, gt=0.0, doc="hard joint-speed bound (rad/s): a blow-up")
+    max_torque: float | None = field(
+        None, gt=0.0, doc="torque limit (Nm) of joints whose URDF gives none (effort 0)"
+    )
     max_position_change: float = field(1.0, gt=0.0, doc="clip of position actions (rad)")
     start_margin: float = field(0.05, ge=0.0, doc="clearance of random starts from limits (rad)")
 
@@ -174,12 +179,28 @@ class Scene:
             tip_frame=config.tip_frame,
             package_dirs=self.package_dirs,
         )
+        self._fill_effort(where)
         self.obstacles = tuple(_obstacle(o, k, where) for k, o in enumerate(config.obstacles))
         names = [o.name for o in self.obstacles]
         if len(set(names)) != len(names):
             raise SceneError(f"{where}: obstacles: duplicate names in {names}")
         self.goal = np.array(config.goal.position)
         self._check_goal(where)
+
+    def _fill_effort(self, where: str) -> None:
+        """Give the joints whose URDF names no torque limit (``effort="0"``) the scene's
+        ``sim.max_torque``, in the arm and its Pinocchio model."""
+        arm, missing = self.arm, self.arm.effort <= 0.0
+        if not missing.any():
+            return
+        names = [arm.joint_names[k] for k in np.flatnonzero(missing)]
+        if self.config.sim.max_torque is None:
+            raise SceneError(
+                f"{where}: sim.max_torque: required, since the URDF gives joints {names} no "
+                "torque limit (effort 0 or no <limit>)"
+            )
+        arm.effort[missing] = self.config.sim.max_torque
+        arm.model.effortLimit[missing] = self.config.sim.max_torque
 
     def _check_goal(self, where: str) -> None:
         inner, outer = self.arm.reach()

@@ -236,13 +236,16 @@ class BatchSim:
         tau, ddq, effort = self._tau, self._ddq, arm.effort
         for _ in range(cfg.sim.substeps):
             if target is not None:
-                laws.pd_torques(cfg.pd.k1, cfg.pd.k2, target, self.q, self.dq, effort, tau)
+                laws.pd_torques(
+                    cfg.pd.k1, cfg.pd.k2, target, self.q, self.dq, effort, arm.continuous, tau
+                )
             else:
                 tau[:] = action
             arm.aba_batch(self.q, self.dq, tau, ddq, self.threads)
             ddq *= (dt * alive)[:, None]
             self.dq += ddq
             self.q += (dt * alive)[:, None] * self.dq
+            laws.wrap_angles(self.q, arm.continuous)
             laws.substep_events(
                 self.q, self.dq, alive, arm.lower, arm.upper, cfg.sim.max_speed, now, hit_joint
             )

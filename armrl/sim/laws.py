@@ -1,6 +1,7 @@
 """The laws of the task, written once: every backend of the simulator calls these.
 
 - :func:`pd_torque`: the PD controller of Eq. 7, for position commands;
+- :func:`wrap_angle`: the angle of a joint without limits, kept in ``[-pi, pi)``;
 - :func:`substep_event` and :func:`step_event`: the events of section 3, in the order
   they are checked (a blow-up, then a joint limit, then an obstacle after every substep;
   the destination, then the time-out at the end of the control step);
@@ -22,6 +23,8 @@ import numpy as np
 
 from armrl.jit import kernel
 from armrl.sim.events import BLOWUP, COLLISION, GOAL, JOINT_LIMIT, NONE, TIMEOUT
+
+TWO_PI = 2.0 * np.pi
 
 
 class RewardLaw(NamedTuple):
@@ -48,13 +51,24 @@ def reward_law(config) -> RewardLaw:
 
 
 @kernel(inline="always")
-def pd_torque(k1, k2, target, q, dq, effort):  # pragma: no cover
+def wrap_angle(x):  # pragma: no cover
+    """``x`` in ``[-pi, pi)``: the angle of a joint without limits (``continuous``)."""
+    return x - TWO_PI * np.floor((x + np.pi) / TWO_PI)
+
+
+@kernel(inline="always")
+def pd_torque(k1, k2, target, q, dq, effort, wrap):  # pragma: no cover
     """Eq. 7, ``tau = k1 * (target - theta) - k2 * dtheta``, clipped to ``+-effort``.
 
     The set point ``target = theta_t + dtheta`` is held over the control period, so at its
-    first substep this is exactly the paper's ``tau = k1 * dtheta - k2 * dtheta_dot``.
+    first substep this is exactly the paper's ``tau = k1 * dtheta - k2 * dtheta_dot``.  For
+    a joint without limits (``wrap``), whose angle is kept in ``[-pi, pi)``, the error
+    ``target - theta`` is taken the short way round (:func:`wrap_angle`).
     """
-    t = k1 * (target - q) - k2 * dq
+    e = target - q
+    if wrap:
+        e = wrap_angle(e)
+    t = k1 * e - k2 * dq
     return min(max(t, -effort), effort)
 
 
@@ -125,11 +139,21 @@ def tip_position(fr, joint, x, y):  # pragma: no cover
 
 # -- the laws over a batch, for the reference backend -------------------------------------------
 @kernel
-def pd_torques(k1, k2, target, q, dq, effort, out):  # pragma: no cover
+def pd_torques(k1, k2, target, q, dq, effort, wrap, out):  # pragma: no cover
     """:func:`pd_torque` of every joint of a batch: ``out`` ``(B, n)``."""
     for b in range(q.shape[0]):
         for j in range(q.shape[1]):
-            out[b, j] = pd_torque(k1, k2, target[b, j], q[b, j], dq[b, j], effort[j])
+            out[b, j] = pd_torque(k1, k2, target[b, j], q[b, j], dq[b, j], effort[j], wrap[j])
+
+
+@kernel
+def wrap_angles(q, wrap):  # pragma: no cover
+    """:func:`wrap_angle` of the joints ``wrap`` ``(n,)`` of every lane of ``q`` ``(B, n)``,
+    in place."""
+    for b in range(q.shape[0]):
+        for j in range(q.shape[1]):
+            if wrap[j]:
+                q[b, j] = wrap_angle(q[b, j])
 
 
 @kernel

@@ -108,6 +108,9 @@ class PlanarModel:
         The end effector: a point ``(2,)`` of body ``tip_joint``.
     lower, upper, effort
         Joint limits (rad) and effort limits (Nm), ``(n,)``.
+    wrap
+        Joints without limits (``continuous``), ``(n,)`` bool: their angles are kept in
+        ``[-pi, pi)``, the range ``lower``, ``upper`` gives them.
     """
 
     offset: np.ndarray
@@ -126,6 +129,7 @@ class PlanarModel:
     lower: np.ndarray
     upper: np.ndarray
     effort: np.ndarray
+    wrap: np.ndarray
 
     @classmethod
     def from_arm(cls, arm: Arm) -> PlanarModel:
@@ -197,6 +201,7 @@ class PlanarModel:
             lower=arm.lower.copy(),
             upper=arm.upper.copy(),
             effort=arm.effort.copy(),
+            wrap=arm.continuous.copy(),
         )
 
     @property
@@ -393,6 +398,7 @@ class PlanarStepper:
             lower=np.ascontiguousarray(model.lower, dtype=np.float64),
             upper=np.ascontiguousarray(model.upper, dtype=np.float64),
             effort=np.ascontiguousarray(model.effort, dtype=np.float64),
+            wrap=np.ascontiguousarray(model.wrap, dtype=np.bool_),
             cyl=self.checker.cyl,
             obs=self.checker.obs,
         )

@@ -63,6 +63,7 @@ class StepArrays(NamedTuple):
     lower: np.ndarray  # (n,): joint limits (rad)
     upper: np.ndarray
     effort: np.ndarray  # (n,): effort limits (Nm)
+    wrap: np.ndarray  # (n,) bool: joints without limits, their angles kept in [-pi, pi)
     cyl: np.ndarray  # (m, 7): the collision cylinders (layout C_*)
     obs: np.ndarray  # (k, 9): the obstacles (layout O_*)
 
@@ -161,6 +162,7 @@ def step_lanes(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cov
     """
     par, body, cyl, obs = arrays.params, arrays.body, arrays.cyl, arrays.obs
     bound, lower, upper, effort = arrays.bound, arrays.lower, arrays.upper, arrays.effort
+    wrap = arrays.wrap
     fr, tau, ddq, target = ws.fr, ws.tau, ws.ddq, ws.target
     nb_lanes, n = q.shape
     dt = par.dt
@@ -184,7 +186,9 @@ def step_lanes(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cov
         for _ in range(par.substeps):
             if par.position:
                 for j in range(n):
-                    tau[j] = laws.pd_torque(par.k1, par.k2, target[j], qb[j], dqb[j], effort[j])
+                    tau[j] = laws.pd_torque(
+                        par.k1, par.k2, target[j], qb[j], dqb[j], effort[j], wrap[j]
+                    )
             aba_lane(
                 body, par.gx, par.gy, qb, dqb, tau, ddq,
                 ws.xf, ws.cb, ws.ia, ws.pa, ws.uu, ws.ud, ws.tmp,
@@ -193,6 +197,8 @@ def step_lanes(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cov
                 dqb[j] += ddq[j] * dt
             for j in range(n):
                 qb[j] += dt * dqb[j]
+                if wrap[j]:
+                    qb[j] = laws.wrap_angle(qb[j])
             ev, joint = laws.substep_event(qb, dqb, lower, upper, par.max_speed)
             if ev == BLOWUP:  # keep NaN out of the state
                 for j in range(n):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pinocchio as pin
 
 from armrl.model.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
 from armrl.model.scene import Scene
@@ -14,7 +15,9 @@ from armrl.tools.crosscheck.inputs import random_obstacles, sample_q
 QUERY_DISTANCE = 10.0  # m: getClosestPoints reports pairs closer than this
 
 
-def _bullet_obstacle(p, client, o: Obstacle, z: float, shift: float) -> int:
+def _bullet_obstacle(p, client, o: Obstacle, arm, shift: float) -> int:
+    """An obstacle in PyBullet's world: its pose in the arm's plane frame turned back into
+    world coordinates (``arm.plane``, :mod:`armrl.model.plane`)."""
     if o.kind == "circle":
         shape = p.createCollisionShape(
             p.GEOM_CYLINDER, radius=o.radius, height=OBSTACLE_HEIGHT, physicsClientId=client
@@ -22,11 +25,14 @@ def _bullet_obstacle(p, client, o: Obstacle, z: float, shift: float) -> int:
     else:
         half = [o.size[0] / 2, o.size[1] / 2, OBSTACLE_HEIGHT / 2]
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+    to_world = arm.plane.T
+    c, s = np.cos(o.angle), np.sin(o.angle)
+    turn = to_world @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return p.createMultiBody(
         baseMass=0.0,
         baseCollisionShapeIndex=shape,
-        basePosition=[o.center[0] + shift, o.center[1], z],
-        baseOrientation=p.getQuaternionFromEuler([0.0, 0.0, o.angle]),
+        basePosition=(to_world @ [o.center[0] + shift, o.center[1], arm.plane_z]).tolist(),
+        baseOrientation=pin.Quaternion(turn).coeffs().tolist(),  # x, y, z, w as PyBullet's
         physicsClientId=client,
     )
 
@@ -56,7 +62,7 @@ def check_collisions(scene: Scene, configurations: int, band: float, rng, pertur
     bullet = Bullet(arm.path, arm, 0.01, (0.0, 0.0, 0.0), Perturbation())
     p, c = bullet.p, bullet.client
     try:
-        bodies = [_bullet_obstacle(p, c, o, arm.plane_z, perturb.obstacle_shift) for o in obstacles]
+        bodies = [_bullet_obstacle(p, c, o, arm, perturb.obstacle_shift) for o in obstacles]
         theirs = np.full_like(ours, QUERY_DISTANCE)
         for k in range(configurations):
             bullet.set_state(q[k])

@@ -72,11 +72,15 @@ def _other_run(engine, scene: Scene, mode: str, q0, dq0, actions, effort) -> np.
     return out
 
 
-def _divergence(ours, theirs, last, checkpoints) -> list[dict]:
-    """Largest ``|q|`` and ``|dq|`` differences up to each checkpoint control step."""
+def _divergence(ours, theirs, last, checkpoints, wrap) -> list[dict]:
+    """Largest ``|q|`` and ``|dq|`` differences up to each checkpoint control step; the
+    angles of joints without limits (``wrap`` ``(n,)``), which armrl keeps in
+    ``[-pi, pi)``, are compared the short way round."""
     steps = ours.shape[0] - 1
     valid = np.arange(steps + 1)[:, None] <= last[None, :]  # (S + 1, K)
-    diff = np.where(valid[:, None, :, None], np.abs(ours - theirs), 0.0).max(axis=3)  # (S+1, 2, K)
+    delta = ours - theirs
+    delta[:, 0, :, wrap] = (delta[:, 0, :, wrap] + np.pi) % (2 * np.pi) - np.pi
+    diff = np.where(valid[:, None, :, None], np.abs(delta), 0.0).max(axis=3)  # (S+1, 2, K)
     rows = []
     for t, index in checkpoints:
         upto = diff[: index + 1].max(axis=(0, 2))
@@ -134,6 +138,7 @@ def check_dynamics(
         )
         free = Scene(free_cfg, path=scene.path, urdf=path, package_dirs=scene.package_dirs)
         arm, n, effort = free.arm, free.arm.n_joints, free.arm.effort
+        wrap = arm.continuous
         q0 = sample_q(scene.arm, rng, trajectories)
         dq0 = rng.uniform(-START_SPEED, START_SPEED, (trajectories, n))
         # effective inertia of each joint with the others free: 1 / diag(M^-1) at q = 0
@@ -164,7 +169,7 @@ def check_dynamics(
                 ours, nudged = both[:, :, :trajectories], both[:, :, trajectories:]
                 last, last_nudged = last[:trajectories], last[trajectories:]
                 theirs = _other_run(bullet, free, mode, q0, dq0, actions, effort)
-                growth = _divergence(ours, nudged, np.minimum(last, last_nudged), checkpoints)
+                growth = _divergence(ours, nudged, np.minimum(last, last_nudged), checkpoints, wrap)
                 entry = {
                     "ended_early": int((last < steps).sum()),
                     "nudge_growth": [
@@ -172,11 +177,11 @@ def check_dynamics(
                     ],
                     "max_speed": float(np.abs(ours[:, 1]).max()),
                     "max_angle_change": float(np.abs(ours[:, 0] - ours[0, 0]).max()),
-                    "pybullet": _divergence(ours, theirs, last, checkpoints),
+                    "pybullet": _divergence(ours, theirs, last, checkpoints, wrap),
                 }
                 if engine_mj is not None:
                     theirs = _other_run(engine_mj, free, mode, q0, dq0, actions, effort)
-                    entry["mujoco"] = _divergence(ours, theirs, last, checkpoints)
+                    entry["mujoco"] = _divergence(ours, theirs, last, checkpoints, wrap)
                 report[mode] = entry
                 for store, x in zip(
                     visited, _applied_torques(free, mode, ours, actions, last, effort), strict=True

@@ -86,6 +86,8 @@ def run_crosscheck(
         "seed": seed,
         "dt": scene.config.sim.dt,
         "substeps": scene.config.sim.substeps,
+        "gravity": list(scene.config.sim.gravity),  # world frame, as PyBullet and MuJoCo get it
+        "plane": scene.arm.plane.tolist(),  # world -> the arm's plane frame
         "mujoco": getattr(mujoco, "__version__", None),
         "perturbation": dataclasses.asdict(perturb),
         "tolerances": dataclasses.asdict(tolerances),
