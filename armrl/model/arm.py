@@ -122,6 +122,19 @@ def _check_origin(elem: ET.Element, what: str, path: Path) -> None:
         _floats(origin.get("rpy", "0 0 0"), 3, f"{what} origin rpy", path)
 
 
+def _check_scale(mesh: ET.Element, what: str, path: Path) -> None:
+    """A ``<mesh scale="sx sy sz">``: three finite factors, none 0 (a negative one mirrors
+    the mesh, as in ROS) and none beyond :data:`MAX_OFFSET` (absent: ``1 1 1``)."""
+    if "scale" not in mesh.attrib:
+        return
+    factors = _floats(mesh.get("scale"), 3, f"{what} mesh scale", path)
+    if not all(0 < abs(f) <= MAX_OFFSET for f in factors):
+        raise URDFError(
+            f"{path}: {what}: mesh scale {factors}: every factor must be nonzero and at "
+            f"most {MAX_OFFSET:g} in size"
+        )
+
+
 def _check_geometry(link: ET.Element, path: Path, dirs: Sequence[Path]) -> None:
     name = link.get("name")
     for tag in ("visual", "collision"):
@@ -149,11 +162,8 @@ def _check_geometry(link: ET.Element, path: Path, dirs: Sequence[Path]) -> None:
                 if min(_floats(shape.get("size"), 3, f"{what} box size", path)) <= 0:
                     raise URDFError(f"{path}: {what}: box sizes must be > 0")
             elif shape.tag == "mesh":
-                if tag == "collision":
-                    raise URDFError(
-                        f"{path}: {what}: mesh collision geometry is not supported; "
-                        "use cylinders, boxes or spheres"
-                    )
+                # collision meshes too: coal checks them (armrl.model.collision)
+                _check_scale(shape, what, path)
                 packages.mesh_file(shape.get("filename"), what, path, dirs)
             else:
                 raise URDFError(f"{path}: {what}: unknown shape <{shape.tag}>")
@@ -184,8 +194,17 @@ def _check_inertial(link: ET.Element, path: Path) -> float:
         raise URDFError(
             f"{path}: link '{name}': an inertia component exceeds {MAX_INERTIA:g} kg m^2"
         )
-    if np.linalg.eigvalsh(matrix).min() < -1e-12 * max(1.0, abs(matrix).max()):
+    moments = np.linalg.eigvalsh(matrix)  # ascending
+    if moments[0] < -1e-12 * max(1.0, abs(matrix).max()):
         raise URDFError(f"{path}: link '{name}': inertia matrix is not positive semi-definite")
+    if moments[0] + moments[1] < moments[2] * (1 - 1e-9):
+        warnings.warn(
+            f"{path}: link '{name}': its principal moments of inertia "
+            f"{np.round(moments, 9).tolist()} break the triangle inequality (the two smaller "
+            "must add up to the largest): no rigid body has them. Pinocchio simulates the "
+            "tensor as written; MuJoCo refuses it and PyBullet's dynamics differ from it",
+            stacklevel=4,
+        )
     return mass
 
 
@@ -372,7 +391,8 @@ class Arm:
         Name of the frame whose origin is the end effector.  By default the
         frame of a fixed leaf link on the last moving link farthest from the
         last joint; failing that, the far end of the last link's collision
-        cylinder.
+        cylinder; failing that, the centre of its collision shape farthest from
+        the last joint (a pendulum's bob).
     package_dirs
         Folders searched first for the packages of ``package://`` mesh URIs, before
         ``ROS_PACKAGE_PATH`` and the installed description packages
@@ -539,10 +559,16 @@ class Arm:
             for c in self.cylinders
             if c.joint == last - 1
         ]
-        if not ends:
+        if not ends:  # any other collision shape: its centre (a pendulum's bob)
+            ends = [
+                g.placement.translation.copy()
+                for g in self.collision_model.geometryObjects
+                if g.parentJoint == last
+            ]
+        if not ends or max(np.linalg.norm(p[:2]) for p in ends) < 1e-9:
             raise URDFError(
                 f"{self.path}: cannot find the end effector: add a fixed tip link "
-                "or a collision cylinder to the last link"
+                "or a collision shape off the last joint's axis to the last link"
             )
         return last - 1, max(ends, key=lambda p: np.linalg.norm(p[:2])).copy()
 

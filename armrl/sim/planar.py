@@ -41,6 +41,7 @@ from __future__ import annotations
 import weakref
 from dataclasses import dataclass
 
+import coal
 import numpy as np
 import pinocchio as pin
 
@@ -80,6 +81,13 @@ from armrl.sim.laws import reward_law
 from armrl.sim.step import StepArrays, StepParams, control_step, step_outputs, workspace
 
 _PLANE_TOL = 1e-9
+
+
+def _shape_name(shape: coal.CollisionGeometry) -> str:
+    """What a link's collision shape is, for messages: ``"mesh"``, ``"box"``, ``"sphere"``."""
+    if isinstance(shape, coal.BVHModelBase):
+        return "mesh"
+    return {coal.Box: "box", coal.Sphere: "sphere"}.get(type(shape), type(shape).__name__)
 
 
 @dataclass
@@ -139,8 +147,10 @@ class PlanarModel:
         ------
         PlanarModelError
             If the collision geometry of a moving link is not a cylinder lying in the
-            plane within the obstacles' height (the planar collision model would differ
-            from coal's); ``backend="pinocchio"`` simulates such arms.
+            plane within the obstacles' height (a mesh, a box or a sphere, or a tilted
+            cylinder: the planar collision model would differ from coal's);
+            ``backend="pinocchio"`` simulates such arms, and ``BatchSim(backend="auto")``
+            falls back to it.  No capsules are fitted around meshes: the fallback is exact.
         """
         model = arm.model
         data = model.createData()
@@ -161,10 +171,10 @@ class PlanarModel:
             com[k] = (rot[k] @ body.lever)[:2]
             inertia[k] = axis @ body.inertia @ axis
         for g in arm.collision_model.geometryObjects:
-            if g.parentJoint != 0 and not hasattr(g.geometry, "halfLength"):
+            if g.parentJoint != 0 and not isinstance(g.geometry, coal.Cylinder):
                 raise PlanarModelError(
-                    f"{arm.path}: collision geometry '{g.name}' is not a cylinder "
-                    "(the compiled planar model has link cylinders only)"
+                    f"{arm.path}: collision geometry '{g.name}' is a {_shape_name(g.geometry)}, "
+                    "not a cylinder (the compiled planar model has link cylinders only)"
                 )
         starts, ends = [], []
         for cyl in arm.cylinders:
@@ -388,6 +398,7 @@ class PlanarStepper:
             tip_x=float(model.tip[0]),
             tip_y=float(model.tip[1]),
             reward=reward_law(cfg.reward),
+            wraps=bool(model.wrap.any()),
         )
         n = model.n_joints
         bound = model.effort if mode == "torque" else np.full(n, cfg.sim.max_position_change)

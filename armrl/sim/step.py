@@ -52,6 +52,7 @@ class StepParams(NamedTuple):
     tip_x: float  # ... in its planar frame
     tip_y: float
     reward: RewardLaw  # section 3's schedule
+    wraps: bool  # whether any joint has no limits (StepArrays.wrap)
 
 
 class StepArrays(NamedTuple):
@@ -197,8 +198,10 @@ def step_lanes(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cov
                 dqb[j] += ddq[j] * dt
             for j in range(n):
                 qb[j] += dt * dqb[j]
-                if wrap[j]:
-                    qb[j] = laws.wrap_angle(qb[j])
+            if par.wraps:  # a branch per substep, not per joint: the loop above stays tight
+                for j in range(n):
+                    if wrap[j]:
+                        qb[j] = laws.wrap_angle(qb[j])
             ev, joint = laws.substep_event(qb, dqb, lower, upper, par.max_speed)
             if ev == BLOWUP:  # keep NaN out of the state
                 for j in range(n):
