@@ -40,6 +40,7 @@ def test_keys_and_settings(result):
         "simulator",
         "training",
         "peers",
+        "mesh",
         "ratios",
         "targets",
         "memory",
@@ -101,6 +102,25 @@ def test_ratios_are_the_quotients_of_the_rates(result):
         assert target["met"] == (None if ratio is None else ratio >= target["minimum"])
 
 
+def test_mesh_fallback_rows(result):
+    """The mesh arm on the Pinocchio backend, at every batch and control of the simulator
+    rows, each with its ratios to the cylinder arm's rates of the same run."""
+    mesh = result["mesh"]
+    assert mesh["sides"] == bench.MESH_SIDES
+    assert mesh["triangles_per_link"] == [4 * bench.MESH_SIDES] * 2  # the paper's two links
+    rows = mesh["rows"]
+    assert sorted((m["backend"], m["control"], m["batch"]) for m in rows) == sorted(
+        ("pinocchio", c, n) for c in ("torque", "position") for n in bench.SIM_BATCHES
+    )
+    cylinder = {(s["backend"], s["control"], s["batch"]): s["rate"] for s in result["simulator"]}
+    for m in rows:
+        assert math.isfinite(m["rate"]) and m["rate"] > 0, m
+        for backend in BACKENDS:
+            want = m["rate"] / cylinder[(backend, m["control"], m["batch"])]
+            assert m[f"ratio_to_{backend}_cylinders"] == pytest.approx(want, rel=1e-12)
+    assert not any(key.startswith("mesh") for key in result["ratios"])  # not against peers
+
+
 def test_memory_against_table1(result):
     rows = {m["experiment"]: m for m in result["memory"]}
     assert set(rows) == set(EXPERIMENTS)
@@ -115,7 +135,7 @@ def test_memory_against_table1(result):
 
 def test_the_table_names_every_measurement(result):
     text = bench.format_table(result)
-    for line in ("Simulator", "Training", "Peers", "Targets", "Memory per agent"):
+    for line in ("Simulator", "Mesh collision arm", "Training", "Peers", "Targets", "Memory"):
         assert line in text
     for experiment in EXPERIMENTS:
         assert experiment in text
@@ -138,3 +158,17 @@ def test_a_missing_peer_is_skipped_with_a_message(monkeypatch):
     assert all(r["reacher"] is None for r in out["ratios"].values())
     assert "reacher: skipped" in bench.format_table(out)
     assert "peer skipped" in bench.format_table(out)
+
+
+def test_a_mesh_arm_that_cannot_be_made_is_skipped(monkeypatch):
+    """A scene whose arm already names meshes has no mesh copy: said so, not measured."""
+
+    def refuse(urdf, folder, sides):
+        raise ValueError(f"{urdf}: names meshes; only a URDF without meshes is copied")
+
+    monkeypatch.setattr(bench, "write_mesh_collision", refuse)
+    lines: list[str] = []
+    out = bench.run_bench(quick=True, seconds=0.01, log=lines.append)
+    assert "names meshes" in out["mesh"]["skipped"] and "rows" not in out["mesh"]
+    assert any(line.startswith("mesh: skipped") for line in lines)
+    assert "Mesh collision arm: skipped" in bench.format_table(out)

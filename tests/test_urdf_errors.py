@@ -321,8 +321,13 @@ MUTATIONS = [
     ),
     pytest.param(
         [(CYLINDER, '<geometry><mesh filename="link.stl"/></geometry>')],
-        "mesh collision",
-        id="mesh-collision",
+        "collision 0: mesh file 'link.stl' not found",
+        id="mesh-collision-missing",
+    ),
+    pytest.param(
+        [(CYLINDER, '<geometry><mesh filename="link.stl" scale="1 0 1"/></geometry>')],
+        r"mesh scale \[1.0, 0.0, 1.0\]: every factor must be nonzero",
+        id="mesh-scale-zero",
     ),
     pytest.param(
         [(BASE_VISUAL, "<geometry><mesh/></geometry>")],

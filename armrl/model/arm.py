@@ -135,6 +135,14 @@ def _check_scale(mesh: ET.Element, what: str, path: Path) -> None:
         )
 
 
+def _shape_centre(shape) -> np.ndarray:
+    """The centre ``(3,)`` of a coal shape's bounding box in its own frame: the origin for
+    a box, a sphere or a cylinder; for a mesh, wherever its vertices lie (a mesh exported
+    with the link's frame as its origin, as example-robot-data's are)."""
+    shape.computeLocalAABB()
+    return (np.asarray(shape.aabb_local.min_) + np.asarray(shape.aabb_local.max_)) / 2
+
+
 def _check_geometry(link: ET.Element, path: Path, dirs: Sequence[Path]) -> None:
     name = link.get("name")
     for tag in ("visual", "collision"):
@@ -561,7 +569,7 @@ class Arm:
         ]
         if not ends:  # any other collision shape: its centre (a pendulum's bob)
             ends = [
-                g.placement.translation.copy()
+                g.placement.act(_shape_centre(g.geometry))
                 for g in self.collision_model.geometryObjects
                 if g.parentJoint == last
             ]

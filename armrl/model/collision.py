@@ -2,10 +2,22 @@
 
 Obstacles live in the arm's plane and are extruded along z into prisms tall
 enough to meet every link: a circle becomes a ``coal.Cylinder`` on the z axis,
-a box a ``coal.Box`` rotated about z.  A link's cylinder lies in the plane, so
+a box a ``coal.Box`` rotated about z, :data:`OBSTACLE_HEIGHT` tall, or taller when
+a link's collision geometry reaches farther from the plane (:func:`obstacle_height`).
+A link's cylinder lies in the plane, so
 its distance to such a prism is the planar distance between the cylinder's
 rectangular footprint and the obstacle's outline; ``tests/test_collision.py``
 holds the checker against that exact planar distance and against python-fcl.
+
+Any collision shape of a link is checked: cylinders, boxes and spheres as coal's
+primitives, meshes (STL, OBJ, DAE, read by assimp and scaled by the URDF's ``scale``)
+as the triangles of a ``coal.BVHModelOBBRSS``.  coal tests each triangle against the
+solid prism, so a mesh wholly inside an obstacle touches it; a prism cannot lie wholly
+inside a closed mesh, since it sticks out above and below every link.  A mesh is a
+surface, though: its negative :meth:`CollisionChecker.distances` say that it touches,
+not how deep (``tests/test_mesh_collision.py``).  Only cylinders in the plane have a
+compiled planar model (:mod:`armrl.sim.planar`); an arm with any other shape is
+simulated with this checker, on the Pinocchio backend.
 
 A whole batch of configurations is checked by ``pin.computeCollisionsInParallel``
 (one boolean per configuration).  Only the lanes found in collision are then
@@ -79,16 +91,44 @@ class Obstacle:
         outside = np.maximum(np.abs(local) - np.asarray(self.size) / 2, 0.0)
         return np.linalg.norm(outside, axis=-1) <= margin
 
-    def geometry(self, z: float) -> pin.GeometryObject:
-        """The obstacle as a Pinocchio geometry object fixed in the world."""
+    def geometry(self, z: float, height: float = OBSTACLE_HEIGHT) -> pin.GeometryObject:
+        """The obstacle as a Pinocchio geometry object fixed in the world: a prism
+        ``height`` tall (m) centred on the plane ``z``."""
         if self.kind == "circle":
-            shape = coal.Cylinder(self.radius, OBSTACLE_HEIGHT)
+            shape = coal.Cylinder(self.radius, height)
         else:
-            shape = coal.Box(self.size[0], self.size[1], OBSTACLE_HEIGHT)
+            shape = coal.Box(self.size[0], self.size[1], height)
         placement = pin.SE3(
             pin.utils.rotate("z", self.angle), np.array([self.center[0], self.center[1], z])
         )
         return pin.GeometryObject(f"obstacle:{self.name}", 0, 0, placement, shape)
+
+
+def obstacle_height(arm: Arm) -> float:
+    """The height (m) of the obstacles' prisms for ``arm``: :data:`OBSTACLE_HEIGHT`, or
+    more where a link's collision geometry reaches farther from the arm's plane, so that
+    every prism sticks out at least ``OBSTACLE_HEIGHT / 4`` above and below every link.
+
+    A point fixed to a link keeps its distance from the plane as the joints turn (they
+    turn about the plane's normal), so the bounding boxes of the geometry at ``q = 0``
+    bound it in every configuration.
+    """
+    rot, pos = arm.joint_frames(np.zeros(arm.n_joints))
+    corners = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, 8).T
+    reach = 0.0
+    for g in arm.collision_model.geometryObjects:
+        if g.parentJoint == 0:
+            continue
+        shape = g.geometry
+        shape.computeLocalAABB()
+        lo, hi = np.asarray(shape.aabb_local.min_), np.asarray(shape.aabb_local.max_)
+        local = (
+            g.placement.rotation @ (lo + corners * (hi - lo)).T + g.placement.translation[:, None]
+        )
+        k = g.parentJoint - 1
+        z = pos[k, 2] + rot[k, 2] @ local
+        reach = max(reach, float(np.abs(z - arm.plane_z).max()))
+    return max(OBSTACLE_HEIGHT, 2 * reach + OBSTACLE_HEIGHT / 2)
 
 
 def _configure(gd: pin.GeometryData) -> None:
@@ -113,6 +153,14 @@ class CollisionChecker:
         The scene's obstacles.
     threads
         Threads for ``pin.computeCollisionsInParallel``.
+
+    Attributes
+    ----------
+    pairs
+        ``(joint index, obstacle index)`` of every (link shape, obstacle) pair, in the
+        order of the arm's collision geometry objects, then of the obstacles.
+    height
+        The obstacles' prisms' height (m), :func:`obstacle_height`.
     """
 
     def __init__(self, arm: Arm, obstacles: tuple[Obstacle, ...], threads: int = 1) -> None:
@@ -120,7 +168,10 @@ class CollisionChecker:
         gm = arm.collision_model.copy()
         link_ids = [i for i, g in enumerate(gm.geometryObjects) if g.parentJoint != 0]
         self.link_joint = np.array([gm.geometryObjects[i].parentJoint - 1 for i in link_ids])
-        obstacle_ids = [gm.addGeometryObject(o.geometry(arm.plane_z)) for o in obstacles]
+        self.height = obstacle_height(arm)
+        obstacle_ids = [
+            gm.addGeometryObject(o.geometry(arm.plane_z, self.height)) for o in obstacles
+        ]
         self.pairs = []  # (link joint index, obstacle index) per collision pair
         for li, gid in zip(self.link_joint, link_ids, strict=True):
             for oi, oid in enumerate(obstacle_ids):
@@ -156,7 +207,8 @@ class CollisionChecker:
 
     def distances(self, q: np.ndarray) -> np.ndarray:
         """Signed distances (m) of every (link, obstacle) pair for one configuration, in the
-        order of :attr:`pairs`; negative values are penetration depths."""
+        order of :attr:`pairs`; negative values are penetration depths, except for a mesh
+        (a surface of triangles), where they only say that the pair touches."""
         gm, gd = self.geometry_model, self.geometry_data
         pin.computeDistances(self.arm.model, self.arm.data, gm, gd, np.asarray(q, float))
         return np.array([r.min_distance for r in gd.distanceResults])

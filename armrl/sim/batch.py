@@ -153,8 +153,11 @@ class BatchSim:
                 if backend == "numba":
                     raise PlanarModelError(f"{exc}: use backend='pinocchio' or 'auto'") from None
                 warnings.warn(
-                    f"{exc}; this arm is simulated with Pinocchio and coal instead "
-                    "(correct, but several times slower)",
+                    f"{exc}; this arm is simulated with Pinocchio and coal instead (exact: "
+                    "every substep runs Pinocchio's ABA and coal's checks of each link "
+                    "shape, a mesh's triangles, against each obstacle), about 10x slower "
+                    "per arm step than the compiled backend on one lane and 30-40x on 32 "
+                    "or more (docs/performance.md; `armrl bench` measures it here)",
                     RuntimeWarning,
                     stacklevel=2,
                 )

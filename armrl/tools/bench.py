@@ -31,7 +31,16 @@ What is measured (all in this process, on this machine)
    control steps.  Convention: one arm control-step is ``sim.substeps``
    ``stepSimulation`` calls; the raw ``stepSimulation`` rate is reported too.
    Skipped without ``pybullet``.
-4. **Ratios** of every training and simulator rate to the peers', the issue's targets
+4. **The Pinocchio fallback on a mesh arm**: the simulator measurement of 1. for the
+   scene's arm with every collision cylinder replaced by an STL mesh of it
+   (:func:`armrl.model.urdfgen.write_mesh_collision`, :data:`MESH_SIDES` facets around
+   the axis, written to a temporary folder) on the Pinocchio backend, the one
+   ``BatchSim(backend="auto")`` falls back to for such an arm (the compiled planar
+   backend has cylinders only); same scene, batches and controls.  Each rate is also
+   given as a ratio to the numba and to the Pinocchio backend on the cylinder arm in
+   the same run: what a mesh arm costs.  Skipped, saying so, for a scene whose arm
+   names meshes or has no collision cylinder.
+5. **Ratios** of every training and simulator rate to the peers', the issue's targets
    (training with 32 lanes >= 10x Reacher, with 1 lane >= 1x Reacher; simulator with
    256 arms >= 2x PyBullet's single-arm rate) and the memory per agent against
    Table 1 (672K for AHC, 2048K for Q, read as KiB).
@@ -51,6 +60,7 @@ import contextlib
 import os
 import platform
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from importlib import metadata
@@ -59,6 +69,7 @@ import numpy as np
 
 from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
+from armrl.model.urdfgen import write_mesh_collision
 from armrl.sim import BACKENDS, BatchSim, StartSampler
 from armrl.train.loop import STEPS, step_loop
 from armrl.train.presets import EXPERIMENTS, preset
@@ -72,6 +83,7 @@ TORQUE_RANGE = 5.0  # Nm: the random torques of the simulator and PyBullet measu
 SIM_CONTROLS = ("torque", "position")
 SIM_CHUNK = 256  # arm control-steps per call of a simulator case: 256 // B steps of B arms
 TRAIN_TRIALS = {1: 40, 32: 8}  # trials per lane and cycle of the training measurements
+MESH_SIDES = 32  # facets around the axis of each link's STL mesh: 128 triangles per link
 TARGETS = (
     # (name, numerator key, denominator key, minimum ratio)
     ("training, 32 lanes / Reacher-v5", "training_32", "reacher", 10.0),
@@ -117,8 +129,10 @@ class _SimCase:
     ``on_step`` hook retires them all.
     """
 
-    def __init__(self, scene: Scene, backend: str, batch: int, control: str = "torque") -> None:
-        self.label = f"simulator_{backend}_{control}_{batch}"
+    def __init__(
+        self, scene: Scene, backend: str, batch: int, control: str = "torque", prefix: str = ""
+    ) -> None:
+        self.label = f"{prefix}simulator_{backend}_{control}_{batch}"
         self.sim = sim = BatchSim(scene, batch, control, backend=backend)
         self.sampler = StartSampler(sim, [np.random.default_rng([7, k]) for k in range(batch)])
         self.sampler.reset(np.arange(batch))
@@ -141,6 +155,35 @@ class _SimCase:
         step_loop(self.sim, self.sampler, self.agent, active, self.trials, counts, never,
                   on_step=stop, every=self.chunk)  # fmt: skip
         return int(counts[:, STEPS].sum())
+
+
+def _mesh_scene(scene: Scene, folder: str) -> Scene:
+    """``scene`` with its arm's collision cylinders replaced by STL meshes written into
+    ``folder`` (:func:`armrl.model.urdfgen.write_mesh_collision`)."""
+    urdf = write_mesh_collision(scene.arm.path, folder, MESH_SIDES)
+    base = scene.path.parent if scene.path is not None else None
+    return Scene(
+        scene.config, base=base, path=scene.path, urdf=urdf, package_dirs=scene.package_dirs
+    )
+
+
+def _mesh_cases(scene: Scene, folder: str) -> tuple[list[_SimCase], dict]:
+    """The simulator cases of the mesh arm on the Pinocchio backend and what they step."""
+    mesh = _mesh_scene(scene, folder)
+    triangles = [
+        int(g.geometry.num_tris)
+        for g in mesh.arm.collision_model.geometryObjects
+        if g.parentJoint != 0
+    ]
+    cases = [
+        _SimCase(mesh, "pinocchio", n, c, prefix="mesh_") for c in SIM_CONTROLS for n in SIM_BATCHES
+    ]
+    info = {
+        "arm": f"{scene.arm.path.name} with STL collision meshes of its cylinders",
+        "sides": MESH_SIDES,
+        "triangles_per_link": triangles,
+    }
+    return cases, info
 
 
 class _TrainCase:
@@ -303,7 +346,9 @@ def run_bench(
     -------
     dict
         ``machine``, ``settings``, ``simulator``, ``training`` and ``peers`` (rates),
-        ``ratios`` (every armrl rate over every peer's), ``targets`` and ``memory``.
+        ``mesh`` (the Pinocchio fallback on the mesh arm: what it steps and its rows, each
+        with its ratios to the cylinder arm's backends; or ``skipped``), ``ratios`` (every
+        armrl rate over every peer's), ``targets`` and ``memory``.
     """
     seconds = seconds if seconds is not None else (0.15 if quick else 1.0)
     rounds = rounds if rounds is not None else (1 if quick else 3)
@@ -314,6 +359,13 @@ def run_bench(
         _SimCase(scene, b, n, c) for c in SIM_CONTROLS for b in BACKENDS for n in SIM_BATCHES
     ]
     cases += [_TrainCase(scene, e, n) for e in EXPERIMENTS for n in TRAIN_LANES]
+    folder = tempfile.TemporaryDirectory(prefix="armrl-bench-mesh-")
+    try:
+        mesh_cases, mesh = _mesh_cases(scene, folder.name)
+        cases += mesh_cases
+    except ValueError as exc:  # the scene's arm names meshes or has no cylinder
+        mesh_cases, mesh = [], {"skipped": str(exc)}
+        log(f"mesh: skipped ({exc})")
     peers: dict[str, dict] = {}
     for name, make in (("reacher", _ReacherCase), ("pybullet", lambda: _BulletCase(scene))):
         try:
@@ -332,11 +384,14 @@ def run_bench(
     for case in cases:
         if hasattr(case, "close"):
             case.close()
+    folder.cleanup()
     simulator = [
         {**c.info, "rate": best[c.label], "unit": "arm control-steps/s"}
         for c in cases
-        if isinstance(c, _SimCase)
+        if isinstance(c, _SimCase) and c not in mesh_cases
     ]
+    if mesh_cases:
+        mesh["rows"] = [_mesh_row(c.info, best[c.label], best) for c in mesh_cases]
     training = [
         {**c.info, "rate": best[c.label], "unit": "agent control-steps/s, summed over lanes"}
         for c in cases
@@ -363,11 +418,22 @@ def run_bench(
         "simulator": simulator,
         "training": training,
         "peers": peers,
+        "mesh": mesh,
     }
     result["ratios"] = ratios(result)
     result["targets"] = targets(result)
     result["memory"] = memory(scene)
     return result
+
+
+def _mesh_row(info: dict, rate: float, best: dict[str, float]) -> dict:
+    """A row of the mesh arm: its rate and its ratios to the cylinder arm's backends at the
+    same batch and control (``None`` where one was not measured)."""
+    row = {**info, "rate": rate, "unit": "arm control-steps/s"}
+    for backend in BACKENDS:
+        cylinder = best.get(f"simulator_{backend}_{info['control']}_{info['batch']}")
+        row[f"ratio_to_{backend}_cylinders"] = rate / cylinder if cylinder else None
+    return row
 
 
 def _rates(result: dict) -> dict[str, float]:
@@ -452,6 +518,24 @@ def format_table(result: dict) -> str:
     for s in result["simulator"]:
         label = f"  {s['backend']:9s} {s['control']:8s} B = {s['batch']}"
         lines.append(row(label, _sim_key(s), s["rate"]))
+    mesh = result.get("mesh", {})
+    if "rows" in mesh:
+        lines += [
+            "",
+            f"Mesh collision arm, Pinocchio fallback ({mesh['arm']}, "
+            f"{'/'.join(map(str, mesh['triangles_per_link']))} triangles per link)",
+            f"{'measurement':34s}{'rate /s':>13s}{'/ numba':>12s}{'/ pinocchio':>12s}"
+            "  (same B and control, cylinder arm)",
+        ]
+        for m in mesh["rows"]:
+            cells = "".join(
+                f"{r:11.3f}x" if r is not None else f"{'-':>12s}"
+                for r in (m["ratio_to_numba_cylinders"], m["ratio_to_pinocchio_cylinders"])
+            )
+            label = f"  {m['backend']:9s} {m['control']:8s} B = {m['batch']}"
+            lines.append(f"{label:34s}{m['rate']:13,.0f}{cells}")
+    elif "skipped" in mesh:
+        lines += ["", f"Mesh collision arm: skipped ({mesh['skipped']})"]
     every = {t.get("callback_every") for t in result["training"]}
     call = f", progress callback every {every.pop()} steps" if len(every) == 1 else ""
     lines += ["", f"Training (agent control-steps/s, summed over lanes{call})", head]
