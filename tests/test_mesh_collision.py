@@ -136,6 +136,72 @@ def test_mesh_arm_loads_as_coal_meshes(arms) -> None:
     np.testing.assert_array_equal(mesh.forward_dynamics(q, q, q), cyl.forward_dynamics(q, q, q))
 
 
+def write_obj(path: Path, tris: np.ndarray) -> Path:
+    """Triangles ``(T, 3, 3)`` as a Wavefront OBJ file."""
+    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in tris.reshape(-1, 3)]
+    lines += [f"f {3 * k + 1} {3 * k + 2} {3 * k + 3}" for k in range(len(tris))]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_dae(path: Path, tris: np.ndarray) -> Path:
+    """Triangles ``(T, 3, 3)`` as a Collada (DAE) file, in metres, z up."""
+    n = len(tris)
+    floats = " ".join(repr(float(v)) for v in tris.ravel())
+    xyz = "".join(f'<param name="{a}" type="float"/>' for a in "XYZ")
+    path.write_text(
+        '<?xml version="1.0" encoding="utf-8"?>\n'
+        '<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">'
+        '<asset><unit name="meter" meter="1"/><up_axis>Z_UP</up_axis></asset>'
+        '<library_geometries><geometry id="m"><mesh><source id="p">'
+        f'<float_array id="pa" count="{9 * n}">{floats}</float_array><technique_common>'
+        f'<accessor source="#pa" count="{3 * n}" stride="3">{xyz}</accessor>'
+        '</technique_common></source><vertices id="v"><input semantic="POSITION" source="#p"/>'
+        f'</vertices><triangles count="{n}"><input semantic="VERTEX" source="#v" offset="0"/>'
+        f"<p>{' '.join(map(str, range(3 * n)))}</p></triangles></mesh></geometry>"
+        '</library_geometries><library_visual_scenes><visual_scene id="s"><node id="n">'
+        '<instance_geometry url="#m"/></node></visual_scene></library_visual_scenes>'
+        '<scene><instance_visual_scene url="#s"/></scene></COLLADA>\n'
+    )
+    return path
+
+
+@pytest.mark.parametrize("fmt", ["obj", "dae"])
+def test_obj_and_dae_meshes_are_the_stl(arms, tmp_path: Path, fmt: str) -> None:
+    """The STL meshes written as OBJ or Collada load (through assimp) as the same coal
+    meshes and decide every contact as the STL arm does."""
+    stl = arms[32]
+    text = stl.path.read_text()
+    for k in (1, 2):
+        tris = read_stl(stl.path.parent / f"link{k}_collision0.stl")
+        write = write_obj if fmt == "obj" else write_dae
+        write(tmp_path / f"link{k}.{fmt}", tris)
+        text = text.replace(f'"link{k}_collision0.stl"', f'"link{k}.{fmt}"')
+    (tmp_path / "arm.urdf").write_text(text)
+    arm = armrl.load_arm(tmp_path / "arm.urdf")
+    for a, b in zip(
+        arm.collision_model.geometryObjects, stl.collision_model.geometryObjects, strict=True
+    ):
+        assert Path(a.meshPath).suffix == f".{fmt}"
+        assert (a.geometry.num_tris, a.geometry.num_vertices) == (
+            b.geometry.num_tris,
+            b.geometry.num_vertices,
+        )
+        for shape in (a.geometry, b.geometry):
+            shape.computeLocalAABB()
+        np.testing.assert_allclose(
+            a.geometry.aabb_local.min_, b.geometry.aabb_local.min_, atol=1e-7
+        )
+        np.testing.assert_allclose(
+            a.geometry.aabb_local.max_, b.geometry.aabb_local.max_, atol=1e-7
+        )
+    rng = np.random.default_rng(9)
+    obstacles = random_obstacles(rng, 4, 4)
+    qs = random_q(arm, rng, 300)
+    ours, theirs = CollisionChecker(arm, obstacles), CollisionChecker(stl, obstacles)
+    np.testing.assert_array_equal(ours.any_collision(qs), theirs.any_collision(qs))
+
+
 def _with_scale(arms_folder: Path, scale: str) -> Path:
     path = arms_folder / "scaled.urdf"
     text = (arms_folder / "arm.urdf").read_text()

@@ -155,7 +155,7 @@ class BatchSim:
                 warnings.warn(
                     f"{exc}; this arm is simulated with Pinocchio and coal instead (exact: "
                     "every substep runs Pinocchio's ABA and coal's checks of each link "
-                    "shape, a mesh's triangles, against each obstacle), about 10x slower "
+                    "shape, a mesh's triangles, against each obstacle), about 13x slower "
                     "per arm step than the compiled backend on one lane and 30-40x on 32 "
                     "or more (docs/performance.md; `armrl bench` measures it here)",
                     RuntimeWarning,
