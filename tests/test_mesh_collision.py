@@ -36,7 +36,7 @@ import pytest
 import armrl
 from armrl.cli import main
 from armrl.errors import PlanarModelError, URDFError
-from armrl.model.collision import CollisionChecker, Obstacle
+from armrl.model.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
 from armrl.model.scene import scene_from_table
 from armrl.model.urdfgen import write_cylinder_stl, write_mesh_collision, write_planar_arm
 from armrl.sim import BatchSim
@@ -342,6 +342,28 @@ def test_sphere_link_is_exact(arms, tmp_path: Path) -> None:
     sure = np.abs(want) > SIGN_BAND
     assert 50 < (want < 0).any(axis=1).sum()
     np.testing.assert_array_equal(got[sure], want[sure] < 0)
+
+
+def test_obstacles_rise_above_a_shape_far_from_the_plane(tmp_path: Path) -> None:
+    """A sphere 1.5 m above the plane (beyond OBSTACLE_HEIGHT / 2) still meets the
+    obstacles under it: their prisms are made taller for that arm, and only for it."""
+    path = _shape_arm(tmp_path, '<sphere radius="0.1"/>')
+    path.write_text(
+        re.sub(
+            r'(<collision name="link2">.*?<origin xyz=")0.25 0.0 0.0',
+            r"\g<1>0.25 0.0 1.5",
+            path.read_text(),
+            flags=re.S,
+        )
+    )
+    arm = armrl.load_arm(path)
+    under = Obstacle("under", "circle", (0.75, 0.0), radius=0.05)  # below the sphere at q = 0
+    checker = CollisionChecker(arm, (under,))
+    assert checker.height == pytest.approx(2 * (1.6 + OBSTACLE_HEIGHT / 4))
+    assert checker.any_collision(np.zeros((1, 2)))[0]
+    assert checker.first_contact(np.zeros(2)) == (1, 0)
+    assert not checker.any_collision(np.array([[0.0, 1.0]]))[0]  # the sphere swung away
+    assert CollisionChecker(armrl.load_arm("two_link"), (under,)).height == OBSTACLE_HEIGHT
 
 
 @pytest.mark.parametrize(
