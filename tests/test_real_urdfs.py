@@ -111,3 +111,13 @@ def test_crosscheck_under_gravity(real, capsys):
             armrl.load_arm(ARMS[name])
     else:
         assert code == 0, report["failures"]
+
+
+def test_an_arm_without_collision_cylinders_is_drawn_as_its_skeleton():
+    """pendulum5 has spheres only: Figure 2 draws it joint to joint and on to the bob."""
+    arm = _load(ARMS["pendulum5"])
+    q = np.full(5, 0.3)
+    segments = arm.segments(q)
+    assert segments.shape == (5, 2, 2)
+    np.testing.assert_allclose(segments[-1, 1], arm.end_effector(q), atol=1e-12)
+    np.testing.assert_allclose(segments[1:, 0], segments[:-1, 1], atol=1e-12)  # a chain

@@ -301,7 +301,9 @@ class Arm:
         return self.points(q, self.tip_joint, self.tip_local)[..., :2]
 
     def segments(self, q: np.ndarray) -> np.ndarray:
-        """Ends of every collision cylinder's axis in the plane, ``(..., m, 2, 2)``."""
+        """Line segments that draw the arm in the plane, ``(..., m, 2, 2)``: the axis of every
+        collision cylinder, or, for an arm without cylinders (meshes, boxes, spheres), its
+        skeleton from joint to joint and on to the end effector."""
         rot, pos = self.joint_frames(q)
         out = []
         for cyl in self.cylinders:
@@ -309,6 +311,11 @@ class Arm:
             a = p + np.einsum("...ij,j->...i", r, cyl.start)
             b = p + np.einsum("...ij,j->...i", r, cyl.end)
             out.append(np.stack([a[..., :2], b[..., :2]], axis=-2))
+        if not out:
+            tip = self.points(q, self.tip_joint, self.tip_local)
+            joints = [pos[..., k, :] for k in range(self.n_joints)] + [tip]
+            for a, b in zip(joints[:-1], joints[1:], strict=True):
+                out.append(np.stack([a[..., :2], b[..., :2]], axis=-2))
         return np.stack(out, axis=-3)
 
     def reach(self) -> tuple[float, float]:
