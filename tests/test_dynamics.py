@@ -36,6 +36,7 @@ import pinocchio as pin
 import pytest
 
 from armrl import Arm, load_arm
+from armrl.model.arm import GRAVITY
 from armrl.model.scene import scene_from_table
 from armrl.sim import NONE, BatchSim
 
@@ -82,7 +83,7 @@ def bullet(path: Path, dt: float | None = None):
             flags=p.URDF_USE_INERTIA_FROM_FILE,
             physicsClientId=client,
         )
-        p.setGravity(0, 0, 0, physicsClientId=client)
+        p.setGravity(*GRAVITY, physicsClientId=client)  # the world's, as load_arm's default
         if dt is not None:
             p.setTimeStep(dt, physicsClientId=client)
         count = p.getNumJoints(body, physicsClientId=client)
