@@ -7,6 +7,14 @@
   request outside ``127.0.0.1`` (the static page none at all: it opens offline
   from disk).  Frames streamed while training reach the page; closing the page
   does not disturb training.  A three-link arm draws as well as the two-link one.
+* Mesh visuals (issue 14): an arm drawn by an STL, an OBJ and a DAE mesh (by path and
+  by ``package://``), and example-robot-data's double pendulum (``package://`` STL, a
+  vertical plane), show every mesh under the arm's node with the file's vertices (three
+  per triangle) and bounds, placed as Pinocchio places them, on the live page, after a
+  live frame and on the static page (also from ``armrl view --html``); a DAE's
+  ``<unit>`` and ``<up_axis>`` are not applied, as coal does not apply them.  The
+  camera shows the plane's x to the right and its y up the screen: the vertical
+  pendulum stands upright.
 * Safety: the server listens on ``127.0.0.1`` only; no server process is left
   after ``armrl view --html`` and ``armrl train --view`` end, after SIGTERM,
   Ctrl-C (SIGINT) and SIGKILL of a live ``armrl view``, or after
@@ -31,6 +39,7 @@ import signal
 import socket
 import subprocess
 import sys
+import sysconfig
 import time
 import warnings
 from pathlib import Path
@@ -38,17 +47,20 @@ from urllib.parse import urlparse
 
 import numpy as np
 import pytest
+import tomli_w
 
 import armrl.viz.live as live_module
 from armrl.cli import main
 from armrl.model.scene import load_scene, scene_from_table
-from armrl.model.urdfgen import write_planar_arm
+from armrl.model.urdfgen import write_cylinder_stl, write_planar_arm
 from armrl.sim import BatchSim
 from armrl.train.presets import preset
 from armrl.train.trainer import Trainer
 from armrl.viz import Viewer, ViewerError
 from armrl.viz.live import TrainingView
 from armrl.viz.record import Trial
+
+from chains import HALF_PI
 
 CHROMIUM = shutil.which("chromium") or (
     "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
@@ -70,6 +82,11 @@ CHROMIUM_FLAGS = [
     "--disable-quic",
 ]
 VIEWPORT = {"width": 960, "height": 640}
+DOUBLE_PENDULUM = (  # example-robot-data's, with package:// STL visuals
+    Path(sysconfig.get_paths()["purelib"])
+    / "cmeel.prefix/share/example-robot-data/robots/double_pendulum_description/urdf"
+    / "double_pendulum.urdf"
+)
 
 # How many meshes of the arm's visual geometry the page's three.js scene holds.
 ARM_MESHES_JS = """
@@ -432,6 +449,326 @@ def test_view_html_is_self_contained_and_leaves_no_server(browser, run_dir, tmp_
     assert page.evaluate(SCENE_JS)["replays"] == 3
     assert_arm_drawn(page)
     page.close()
+
+
+# -- mesh visuals (issue 14) ---------------------------------------------------------------------
+# Every mesh under each of the arm's visual nodes: its vertex count, the bounds of its
+# vertices as the file gives them (the geometry) and placed (in meshcat's world, that
+# is the arm's plane frame: the scene's own turn of three.js's y up to z up taken out).
+MESHES_JS = """
+() => {
+  const v = window.viewer;
+  const visuals = v.scene_tree.children["meshcat"].children["arm"].children["visuals"];
+  const unturn = v.scene.matrixWorld.clone().invert();
+  const out = {};
+  for (const name in visuals.children) {
+    const node = visuals.children[name].children["<object>"];
+    const meshes = [];
+    if (node && node.object) {
+      node.object.updateMatrixWorld(true);
+      node.object.traverse((m) => {
+        if (!m.isMesh) return;
+        const pos = m.geometry.attributes.position, p = m.position.clone();
+        const placed = unturn.clone().multiply(m.matrixWorld);
+        const bounds = (matrix) => {
+          const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+          for (let i = 0; i < pos.count; i++) {
+            p.fromBufferAttribute(pos, i);
+            if (matrix) p.applyMatrix4(matrix);
+            const a = p.toArray();
+            for (let j = 0; j < 3; j++) {
+              lo[j] = Math.min(lo[j], a[j]);
+              hi[j] = Math.max(hi[j], a[j]);
+            }
+          }
+          return [lo, hi];
+        };
+        meshes.push({vertices: pos.count, geometry: bounds(null), placed: bounds(placed)});
+      });
+    }
+    out[name] = meshes;
+  }
+  return out;
+}
+"""
+# Points of meshcat's world (the plane frame) as the camera shows them: normalised
+# device coordinates, x to the right and y up the screen, both from -1 to 1.
+SCREEN_JS = """
+(points) => {
+  const v = window.viewer, p = v.camera.position.clone();
+  v.camera.updateMatrixWorld(true);
+  return points.map(([x, y, z]) => {
+    p.set(x, y, z).applyMatrix4(v.scene.matrixWorld).project(v.camera);
+    return [p.x, p.y];
+  });
+}
+"""
+MESH_SIDES = {"stl": 8, "obj": 12, "dae": 16}  # facets around: 4 * sides triangles each
+STL_RECORD = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+
+
+def stl_triangles(path: Path) -> np.ndarray:
+    """The triangles ``(T, 3, 3)`` of a binary STL file."""
+    raw = Path(path).read_bytes()
+    count = int(np.frombuffer(raw, "<u4", 1, 80)[0])
+    return np.frombuffer(raw, STL_RECORD, count, 84)["v"].astype(float)
+
+
+def write_obj(path: Path, tris: np.ndarray) -> Path:
+    """Triangles ``(T, 3, 3)`` as a Wavefront OBJ file (one vertex per corner)."""
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in tris.reshape(-1, 3).tolist()]
+    lines += [f"f {3 * k + 1} {3 * k + 2} {3 * k + 3}" for k in range(len(tris))]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_dae(path: Path, tris: np.ndarray, meter: float = 1.0, up: str = "Z_UP") -> Path:
+    """Triangles ``(T, 3, 3)`` as a minimal COLLADA 1.4.1 file: one triangle mesh, its
+    ``<unit meter>`` and ``<up_axis>`` (default metres, z up)."""
+    n = len(tris)
+    floats = " ".join(map(repr, tris.ravel().tolist()))
+    params = "".join(f'<param name="{a}" type="float"/>' for a in "XYZ")
+    path.write_text(
+        '<?xml version="1.0" encoding="utf-8"?>\n'
+        '<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">\n'
+        f'<asset><unit name="unit" meter="{meter!r}"/><up_axis>{up}</up_axis></asset>\n'
+        '<library_geometries><geometry id="mesh"><mesh>\n'
+        f'<source id="pos"><float_array id="pos-array" count="{9 * n}">{floats}</float_array>\n'
+        f'<technique_common><accessor source="#pos-array" count="{3 * n}" stride="3">{params}'
+        "</accessor></technique_common></source>\n"
+        '<vertices id="verts"><input semantic="POSITION" source="#pos"/></vertices>\n'
+        f'<triangles count="{n}"><input semantic="VERTEX" source="#verts" offset="0"/>'
+        f"<p>{' '.join(map(str, range(3 * n)))}</p></triangles>\n"
+        "</mesh></geometry></library_geometries>\n"
+        '<library_visual_scenes><visual_scene id="scene"><node id="link">'
+        '<instance_geometry url="#mesh"/></node></visual_scene></library_visual_scenes>\n'
+        '<scene><instance_visual_scene url="#scene"/></scene>\n</COLLADA>\n'
+    )
+    return path
+
+
+def mesh_arm_scene(folder: Path):
+    """A horizontal three-link arm drawn by an STL, an OBJ and a DAE mesh, one per link
+    (the OBJ widened by the visual's ``scale``): the STL by a path relative to the URDF,
+    the others by ``package://`` URIs of a package in the scene's ``package_dirs``.  Each
+    mesh is the STL cylinder of its link, along the link's x axis."""
+    from chains import chain_urdf
+
+    lengths = [0.35, 0.3, 0.25]
+    text = chain_urdf(lengths, [0.4, 0.3, 0.2])
+    (folder / "meshes").mkdir()
+    (folder / "pkgs" / "armmeshes").mkdir(parents=True)
+    for k, (fmt, length) in enumerate(zip(MESH_SIDES, lengths, strict=True)):
+        stl = folder / "meshes" / f"link{k + 1}.stl"
+        write_cylinder_stl(stl, 0.03, length, MESH_SIDES[fmt])
+        if fmt == "stl":
+            uri, scale = f"meshes/link{k + 1}.stl", ""
+        elif fmt == "obj":
+            obj = write_obj(folder / "pkgs" / "armmeshes" / "link2.obj", stl_triangles(stl))
+            uri, scale = f"package://armmeshes/{obj.name}", ' scale="1.5 1.5 1"'
+        else:
+            (folder / "pkgs" / "armmeshes" / "meshes").mkdir()
+            write_dae(folder / "pkgs" / "armmeshes" / "meshes" / "link3.dae", stl_triangles(stl))
+            uri, scale = "package://armmeshes/meshes/link3.dae", ""
+        visual = (
+            f'<visual><origin xyz="{length / 2!r} 0 0" rpy="0 {HALF_PI} 0"/>'
+            f'<geometry><mesh filename="{uri}"{scale}/></geometry>'
+            '<material name="orange"><color rgba="1.0 0.5 0.0 1.0"/></material></visual>'
+        )
+        link = f'<link name="link{k + 1}">'
+        text = text.replace(link, link + visual)
+    (folder / "arm.urdf").write_text(text)
+    table = {
+        "name": "mesh",
+        "urdf": "arm.urdf",
+        "package_dirs": ["pkgs"],
+        "goal": {"position": [0.5, 0.4], "tolerance": 0.05},
+        "obstacles": [{"name": "post", "kind": "circle", "center": [0.0, 0.6], "radius": 0.08}],
+    }
+    (folder / "scene.toml").write_text(tomli_w.dumps(table))
+    return load_scene(folder / "scene.toml")
+
+
+def double_pendulum_scene(folder: Path):
+    """example-robot-data's double pendulum as it ships: ``package://`` STL visuals, in the
+    vertical y-z plane."""
+    if not DOUBLE_PENDULUM.is_file():
+        pytest.skip(f"{DOUBLE_PENDULUM} is not installed")
+    table = {
+        "name": "double_pendulum",
+        "urdf": str(DOUBLE_PENDULUM),
+        "sim": {"max_torque": 20.0},
+        "goal": {"position": [0.1, 0.1], "tolerance": 0.02},
+    }
+    (folder / "scene.toml").write_text(tomli_w.dumps(table))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # damping ignored; limits "0 0" taken as none
+        return load_scene(folder / "scene.toml")
+
+
+MESH_SCENES = {"stl-obj-dae": mesh_arm_scene, "double_pendulum": double_pendulum_scene}
+
+
+def expected_meshes(arm, q: np.ndarray) -> dict[str, tuple[int, np.ndarray, np.ndarray]]:
+    """Per visual node: the vertices three.js draws (one per triangle corner), the bounds of
+    the file's vertices and of the vertices placed at ``q`` (Pinocchio's placements, the
+    visual's ``scale``), from the mesh coal read (assimp: not three.js's readers)."""
+    import pinocchio as pin
+
+    model, gmodel = arm.model, arm.visual_model
+    data, gdata = model.createData(), pin.GeometryData(gmodel)
+    pin.forwardKinematics(model, data, np.asarray(q, dtype=float))
+    pin.updateGeometryPlacements(model, data, gmodel, gdata)
+    out = {}
+    for gid, g in enumerate(gmodel.geometryObjects):
+        local = np.asarray(g.geometry.vertices(), dtype=float)  # scaled by meshScale
+        scale = np.asarray(g.meshScale, dtype=float).reshape(3)
+        placed = local @ gdata.oMg[gid].rotation.T + gdata.oMg[gid].translation
+        raw = local / scale
+        bounds = (np.stack([a.min(0), a.max(0)]) for a in (raw, placed))
+        out[g.name] = (3 * g.geometry.num_tris, *bounds)
+    return out
+
+
+def assert_meshes(found: dict, arm, q: np.ndarray | None) -> dict[str, int]:
+    """The page's meshes are the arm's (and, unless ``q`` is None, placed at ``q``)."""
+    expected = expected_meshes(arm, np.zeros(arm.model.nq) if q is None else q)
+    assert set(found) == set(expected), (sorted(found), sorted(expected))
+    counts = {}
+    for name, (vertices, raw, placed) in expected.items():
+        (mesh,) = found[name]
+        counts[name] = mesh["vertices"]
+        assert mesh["vertices"] == vertices, (name, mesh["vertices"], vertices)
+        np.testing.assert_allclose(mesh["geometry"], raw, atol=1e-6, err_msg=name)
+        if q is not None:
+            np.testing.assert_allclose(mesh["placed"], placed, atol=1e-5, err_msg=name)
+    return counts
+
+
+def screen_directions(page, arm, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The unit direction from the arm's base to its end effector at ``q``, in the plane
+    and on the screen (x to the right, y up, the viewport's aspect taken out)."""
+    base = np.array([*arm.base_xy, arm.plane_z])
+    tip = np.array([*arm.end_effector(np.asarray(q, dtype=float)), arm.plane_z])
+    (bx, by), (tx, ty) = page.evaluate(SCREEN_JS, [base.tolist(), tip.tolist()])
+    aspect = VIEWPORT["width"] / VIEWPORT["height"]
+    plane, screen = (tip - base)[:2], np.array([(tx - bx) * aspect, ty - by])
+    return plane / np.linalg.norm(plane), screen / np.linalg.norm(screen)
+
+
+MESH_QS = {  # two poses each: where the page first shows the arm, and a live frame
+    "stl-obj-dae": ([0.4, -0.8, 0.6], [np.pi / 2, 0.3, -0.5]),
+    "double_pendulum": ([0.0, 0.0], [np.pi / 2, 0.0]),  # upright, then its tip to the left
+}
+MESH_VERTICES = {  # what three.js draws: three vertices per triangle of the file
+    "stl-obj-dae": {"link1_0": 3 * 4 * 8, "link2_0": 3 * 4 * 12, "link3_0": 3 * 4 * 16},
+    "double_pendulum": {"base_link_0": 36216, "link1_0": 2274, "link2_0": 1272},
+}
+
+
+@needs_chromium
+@pytest.mark.slow
+@pytest.mark.parametrize("arm_name", sorted(MESH_SCENES))
+def test_mesh_visuals_are_drawn_live_and_in_the_static_page(browser, tmp_path, arm_name):
+    """STL, OBJ and DAE visuals (and example-robot-data's package:// STL ones) are meshes
+    of the file's triangles under the arm's node, placed where Pinocchio places them: on
+    the live page, after a live frame of training, and on the static page.  The camera
+    looks down on the arm's plane with its x to the right and its y up the screen, so the
+    vertical double pendulum stands upright."""
+    scene = MESH_SCENES[arm_name](tmp_path)
+    arm = scene.arm
+    formats = sorted(Path(g.meshPath).suffix for g in arm.visual_model.geometryObjects)
+    assert formats == ([".dae", ".obj", ".stl"] if arm_name == "stl-obj-dae" else [".stl"] * 3)
+    if arm_name == "double_pendulum":
+        np.testing.assert_allclose(np.abs(arm.plane[2]), [1.0, 0.0, 0.0])  # a vertical plane
+        np.testing.assert_allclose(arm.plane[1], [0.0, 0.0, 1.0])  # its y is world up
+    first, then = (np.array(q) for q in MESH_QS[arm_name])
+    meshes = len(arm.visual_model.geometryObjects)
+    with Viewer(scene) as viewer:
+        viewer.show(first)
+        page, _ = open_page(browser, viewer.url, meshes)
+        assert assert_meshes(page.evaluate(MESHES_JS), arm, first) == MESH_VERTICES[arm_name]
+        plane, screen = screen_directions(page, arm, first)
+        assert plane @ screen > 0.98, (plane, screen)
+        html = viewer.write_html(tmp_path / "page.html")
+        # a live frame, as armrl train --view sends it, moves the meshes
+        stream = live_module._Stream(viewer.zmq_url)
+        try:
+            stream.send(viewer.frame_encoder(3)(then, np.stack([first, then])), 0.0)
+            deadline = time.monotonic() + 30
+            while True:
+                try:
+                    assert_meshes(page.evaluate(MESHES_JS), arm, then)
+                    break
+                except AssertionError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.1)
+        finally:
+            stream.close()
+        page.evaluate(TWO_FRAMES_JS)
+        plane, screen = screen_directions(page, arm, then)
+        assert plane @ screen > 0.98, (plane, screen)
+        page.close()
+    page, requests = open_page(browser, html.as_uri(), meshes)
+    assert all(urlparse(u).scheme in ("file", "data", "blob") for u in requests), requests
+    assert assert_meshes(page.evaluate(MESHES_JS), arm, first) == MESH_VERTICES[arm_name]
+    page.close()
+
+
+@needs_chromium
+@pytest.mark.slow
+def test_view_html_of_a_mesh_arm(browser, tmp_path):
+    """``armrl view RUN --html`` of a run on the STL / OBJ / DAE arm (its scene names the
+    arm by a relative path and a package folder) draws the three meshes."""
+    scene = mesh_arm_scene(tmp_path)
+    run = tmp_path / "run"
+    args = ["train", "ahc-pos", "--scene", str(tmp_path / "scene.toml"), "--cycles", "1"]
+    assert main([*args, "--trials", "20", "--out", str(run)]) == 0
+    html = tmp_path / "replay.html"
+    done = run_cli("view", str(run), "--trials", "2", "--html", str(html))
+    assert done.returncode == 0, done.stderr
+    assert not servers_left(done)
+    page, requests = open_page(browser, html.as_uri(), 3)
+    assert all(urlparse(u).scheme in ("file", "data", "blob") for u in requests), requests
+    assert page.evaluate(SCENE_JS)["replays"] == 2
+    counts = assert_meshes(page.evaluate(MESHES_JS), scene.arm, None)  # the animation plays
+    assert counts == MESH_VERTICES["stl-obj-dae"]
+    page.close()
+
+
+@needs_chromium
+@pytest.mark.slow
+def test_dae_unit_and_up_axis_are_not_applied(browser, tmp_path):
+    """A DAE in millimetres with y up is drawn in the file's own coordinates, as coal
+    (through assimp) reads it for collisions, so visual and collision mesh agree.
+    three.js's ColladaLoader puts the unit's scale and the turn to y up on the scene's
+    root as a scale and a quaternion, and meshcat merges the meshes with the root's
+    matrix, which is not updated from them yet.  (rviz would scale such a file.)"""
+    from chains import chain_urdf
+
+    tris = stl_triangles(write_cylinder_stl(tmp_path / "link.stl", 0.03, 0.4, 12))
+    write_dae(tmp_path / "link.dae", tris, meter=0.001, up="Y_UP")
+    visual = (
+        f'<visual><origin xyz="0.2 0 0" rpy="0 {HALF_PI} 0"/>'
+        '<geometry><mesh filename="link.dae"/></geometry></visual>'
+    )
+    text = chain_urdf([0.4], [0.4]).replace('<link name="link1">', '<link name="link1">' + visual)
+    (tmp_path / "arm.urdf").write_text(text)
+    table = {"name": "dae", "urdf": "arm.urdf", "goal": {"position": [0.4, 0.0], "tolerance": 0.05}}
+    scene = scene_from_table(table, base=tmp_path)
+    (g,) = scene.arm.visual_model.geometryObjects
+    vertices = np.asarray(g.geometry.vertices())
+    file_bounds = [tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)]
+    np.testing.assert_allclose([vertices.min(0), vertices.max(0)], file_bounds, atol=1e-7)
+    q = np.array([0.7])
+    with Viewer(scene) as viewer:
+        viewer.show(q)
+        page, _ = open_page(browser, viewer.url, 1)
+        found = page.evaluate(MESHES_JS)
+        page.close()
+    assert assert_meshes(found, scene.arm, q) == {"link1_0": 3 * 4 * 12}
+    np.testing.assert_allclose(found["link1_0"][0]["geometry"], file_bounds, atol=1e-6)
 
 
 # -- lifecycle of the command line ---------------------------------------------------------------

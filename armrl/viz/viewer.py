@@ -163,6 +163,26 @@ class _FrameEncoder:
 class Viewer:
     """A meshcat page showing a scene: arm, obstacles, destination and trail.
 
+    The arm is drawn from its URDF's ``<visual>`` geometry: primitives, and mesh files
+    (STL, OBJ and COLLADA DAE, named by a path, a ``file://`` or a ``package://`` URI;
+    :class:`~armrl.model.arm.Arm` has already resolved them to absolute paths), each sent
+    to the page as the file's own bytes and read there by three.js's loaders, scaled by
+    the visual's ``scale``.  Like assimp in coal, which checks the collision meshes,
+    meshcat's COLLADA reading keeps the file's coordinates as they are: a DAE's
+    ``<up_axis>`` and ``<unit>`` are not applied, so the visual matches the collision
+    mesh (rviz would scale such a file by its unit).
+
+    Everything is drawn in the arm's *plane frame* (:mod:`armrl.model.plane`,
+    ``arm.plane`` is the rotation world -> plane): meshcat's world is that frame, in
+    which the arm moves in the x-y plane at height ``arm.plane_z``.  The camera looks
+    down on that plane from its +z side, tilted by 25 degrees, with the plane's x to the
+    right and its y up the screen.  For a horizontal arm (axes along world z) the plane
+    frame is the world frame: the view from above.  For an arm in a vertical plane, the
+    plane's y is world up (world up projected into the plane, for a tilted one), so
+    gravity points down the screen and the drawing is upright: the arm seen face-on,
+    from the side its first joint's axis points to.  meshcat's grid is then the arm's
+    vertical plane, not the floor.
+
     Parameters
     ----------
     scene
