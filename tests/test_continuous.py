@@ -91,3 +91,33 @@ def test_a_spinning_wrist_wraps_and_never_hits_a_limit_on_both_backends(tmp_path
         assert (np.diff(seen) < -np.pi).any()  # it went round past pi, and was wrapped
         runs.append(np.concatenate([sim.q[0], sim.dq[0]]))
     np.testing.assert_allclose(runs[0], runs[1], atol=1e-9)
+
+
+def test_the_tile_coding_of_a_joint_without_limits_wraps_around(tmp_path):
+    """Angles just either side of +-pi share cells in every tiling, as angles just either
+    side of 0 share most: the CMAC sees the joint's circle, not a segment cut at pi."""
+    from armrl.learn.agents import make_agent
+    from armrl.train.presets import preset
+
+    arm = armrl.load_arm(wrist_urdf(tmp_path))
+    agent = make_agent(preset("q-pos").agent, arm.lower, arm.upper, np.arange(1), arm.continuous)
+    coder = agent.coder
+    assert coder.periodic.tolist() == [False, False, True, False]
+    eps = 1e-3
+    below, above = np.array([[0.3, 0.0, np.pi - eps, 0.0]]), np.array([[0.3, 0.0, -np.pi, 0.0]])
+    near = np.array([[0.3, 0.0, eps, 0.0]]), np.array([[0.3, 0.0, -eps, 0.0]])
+    across_pi = (coder.indices(below) == coder.indices(above)).mean()
+    across_zero = (coder.indices(near[0]) == coder.indices(near[1])).mean()
+    assert across_pi >= across_zero > 0.5
+    # the limited joint keeps its edge cells: its two ends share nothing
+    ends = np.array([[arm.lower[0], 0.0, 0.0, 0.0]]), np.array([[arm.upper[0], 0.0, 0.0, 0.0]])
+    assert not (coder.indices(ends[0]) == coder.indices(ends[1])).any()
+    # a Trainer builds its agent so
+    from armrl.model.scene import scene_from_table
+    from armrl.train.trainer import Trainer
+
+    table = {"urdf": str(wrist_urdf(tmp_path)), "goal": {"position": [0.9, 0.0]},
+             "sim": {"max_torque": 5.0}}  # fmt: skip
+    scene = scene_from_table(table, tmp_path / "scene.toml")
+    trainer = Trainer(preset("q-pos", trials=2, cycles=1), scene=scene)
+    assert trainer.agent.coder.periodic.tolist() == [False, False, True, False]

@@ -24,17 +24,22 @@ CONFIGS: dict[str, type[AHCConfig] | type[QConfig]] = {"ahc": AHCConfig, "q": QC
 
 
 def make_agent(
-    config: AgentConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+    config: AgentConfig,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    seeds: np.ndarray,
+    continuous: np.ndarray | None = None,
 ) -> Agent:
-    """The learner of ``config`` for an arm with joint limits ``lower``/``upper``."""
+    """The learner of ``config`` for an arm with joint limits ``lower``/``upper``, whose
+    joints ``continuous`` (without limits) have periodic angles in its CMACs."""
     cls = AHCAgent if isinstance(config, AHCConfig) else QAgent
-    return cls(config, lower, upper, seeds)
+    return cls(config, lower, upper, seeds, continuous)
 
 
 def select_lanes(agent: Agent, lanes: np.ndarray) -> Agent:
     """A new agent holding copies of ``agent``'s lanes ``lanes`` (indices may repeat), e.g.
     lane 0's policy replicated once per start state."""
     lanes = np.asarray(lanes, dtype=np.int64)
-    new = make_agent(agent.config, agent.lower, agent.upper, agent.seeds[lanes])
+    new = make_agent(agent.config, agent.lower, agent.upper, agent.seeds[lanes], agent.continuous)
     new.load_state({k: v[lanes] for k, v in agent.state().items()})
     return new

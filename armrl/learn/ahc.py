@@ -171,9 +171,14 @@ class AHCAgent(Learner):
     kind = "ahc"
 
     def __init__(
-        self, config: AHCConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+        self,
+        config: AHCConfig,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        seeds: np.ndarray,
+        continuous: np.ndarray | None = None,
     ) -> None:
-        super().__init__(config, lower, upper, seeds)
+        super().__init__(config, lower, upper, seeds, continuous)
         n, size, b = self.n, self.coder.size, self.batch
         self.weights = np.zeros((b, 1 + 2 * n, size), dtype=config.cmac.dtype)
         self.weights[:, 1 + n :] = config.sigma_start / self.coder.tilings

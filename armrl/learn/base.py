@@ -66,14 +66,22 @@ class Learner:
     kind = ""
 
     def __init__(
-        self, config: LearnerConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+        self,
+        config: LearnerConfig,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        seeds: np.ndarray,
+        continuous: np.ndarray | None = None,
     ) -> None:
         self.config = config
         self.lower, self.upper = np.asarray(lower), np.asarray(upper)
+        self.continuous = (
+            np.zeros(len(lower), dtype=bool) if continuous is None else np.asarray(continuous)
+        )
         self.seeds = np.asarray(seeds)
         self.n = len(lower)
         self.batch = len(seeds)
-        self.coder = TileCoder.for_arm(lower, upper, config.cmac)
+        self.coder = TileCoder.for_arm(lower, upper, config.cmac, self.continuous)
         self.rng = seed_streams(np.asarray(seeds))
         self.idx = np.zeros((self.batch, self.coder.tilings), dtype=np.int64)
         self.idx_next = np.zeros_like(self.idx)

@@ -197,9 +197,14 @@ class QAgent(Learner):
     kind = "q"
 
     def __init__(
-        self, config: QConfig, lower: np.ndarray, upper: np.ndarray, seeds: np.ndarray
+        self,
+        config: QConfig,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        seeds: np.ndarray,
+        continuous: np.ndarray | None = None,
     ) -> None:
-        super().__init__(config, lower, upper, seeds)
+        super().__init__(config, lower, upper, seeds, continuous)
         self.actions = np.asarray(config.actions, dtype=float)
         n, size, count, b = self.n, self.coder.size, len(self.actions), self.batch
         self.weights = np.empty((b, n, size, count), dtype=config.cmac.dtype)

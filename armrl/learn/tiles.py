@@ -8,7 +8,9 @@ shifted against the others by a fraction of a cell (the displacement vector
 Each tiling has one extra cell per dimension so the shifted grids still cover
 the box; states outside it fall into the edge cells.  A state activates exactly
 one cell in each tiling, and the CMAC's output is the sum of the ``T`` weights
-of those cells.
+of those cells.  A *periodic* dimension (the angle of a joint without limits, kept in
+``[-pi, pi)``) wraps instead: its cell index is taken modulo ``tiles[k]``, so the cells
+at ``-pi`` and ``+pi`` are one and nearby angles on either side share cells.
 
 The weight table is dense (``T * prod(tiles + 1)`` weights) unless a tiling has more
 than ``max_cells`` cells (arms of three or more links), which are then hashed into
@@ -56,6 +58,8 @@ class Coding(NamedTuple):
     strides: np.ndarray  # (d,) int64: of the dense cell index
     per_tiling: int  # weights per tiling
     hashed: bool  # cells hashed into ``per_tiling`` weights
+    periodic: np.ndarray  # (d,) bool: dimensions whose cells wrap around
+    wraps: bool  # whether any does
 
 
 class TileCoder:
@@ -72,6 +76,8 @@ class TileCoder:
     max_cells
         A tiling with more cells than this is hashed into ``max_cells`` weights
         (Albus's hashing: distant cells may share a weight).  Dense otherwise.
+    periodic
+        ``(d,)`` bool: dimensions whose cells wrap around (default none).
 
     Attributes
     ----------
@@ -86,6 +92,7 @@ class TileCoder:
         tiles: np.ndarray,
         tilings: int,
         max_cells: int | None = None,
+        periodic: np.ndarray | None = None,
     ) -> None:
         self.lower = np.asarray(lower, dtype=np.float64)
         self.upper = np.asarray(upper, dtype=np.float64)
@@ -93,6 +100,11 @@ class TileCoder:
         if not (self.lower < self.upper).all():
             raise ValueError("TileCoder: lower must be below upper in every dimension")
         self.tilings, self.dim = int(tilings), len(self.lower)
+        self.periodic = (
+            np.zeros(self.dim, dtype=np.bool_)
+            if periodic is None
+            else np.asarray(periodic, dtype=np.bool_)
+        )
         self.inv_width = self.tiles / (self.upper - self.lower)
         cells = self.tiles + 1
         self.strides = np.concatenate([np.cumprod(cells[::-1])[::-1][1:], [1]]).astype(np.int64)
@@ -106,14 +118,23 @@ class TileCoder:
         ) / self.tilings
 
     @classmethod
-    def for_arm(cls, lower: np.ndarray, upper: np.ndarray, config: CMACConfig) -> TileCoder:
-        """The coder of an arm's state ``[theta_1, dtheta_1, ...]`` from its joint limits."""
+    def for_arm(
+        cls,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        config: CMACConfig,
+        continuous: np.ndarray | None = None,
+    ) -> TileCoder:
+        """The coder of an arm's state ``[theta_1, dtheta_1, ...]`` from its joint limits;
+        the angles of the joints ``continuous`` ``(n,)`` (without limits) are periodic."""
         n = len(lower)
+        wrap = np.zeros(n, dtype=bool) if continuous is None else np.asarray(continuous, bool)
         v = config.velocity_range
         lo = np.stack([lower, np.full(n, -v)], axis=1).ravel()
         hi = np.stack([upper, np.full(n, v)], axis=1).ravel()
         tiles = np.tile([config.angle_tiles, config.velocity_tiles], n)
-        return cls(lo, hi, tiles, config.tilings, config.max_cells)
+        periodic = np.stack([wrap, np.zeros(n, dtype=bool)], axis=1).ravel()
+        return cls(lo, hi, tiles, config.tilings, config.max_cells, periodic)
 
     def indices(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Active cell of every tiling for a batch of states.
@@ -148,6 +169,8 @@ class TileCoder:
             self.strides,
             self.per_tiling,
             self.hashed,
+            self.periodic,
+            bool(self.periodic.any()),
         )
 
 
@@ -156,11 +179,14 @@ def tile_lane(x, b, coder, out):  # pragma: no cover
     """Active cells ``out[b]`` ``(T,)`` of the state ``x[b]``; ``coder`` is a :class:`Coding`."""
     lower, inv_width, tiles, offsets = coder.lower, coder.inv_width, coder.tiles, coder.offsets
     strides, per_tiling, hashed = coder.strides, coder.per_tiling, coder.hashed
+    periodic, wraps = coder.periodic, coder.wraps
     for t in range(offsets.shape[0]):
         cell = 0
         for k in range(x.shape[1]):
             c = int(np.floor((x[b, k] - lower[k]) * inv_width[k] + offsets[t, k]))
-            if c < 0:
+            if wraps and periodic[k]:
+                c = c % tiles[k]  # Python's modulo: in [0, tiles) for negative c too
+            elif c < 0:
                 c = 0
             elif c > tiles[k]:
                 c = tiles[k]

@@ -477,7 +477,9 @@ def memory(scene: Scene) -> list[dict]:
     """Bytes per agent (weights and eligibility queue) of each experiment against Table 1."""
     rows = []
     for name in EXPERIMENTS:
-        agent = make_agent(preset(name).agent, scene.arm.lower, scene.arm.upper, np.arange(1))
+        agent = make_agent(
+            preset(name).agent, scene.arm.lower, scene.arm.upper, np.arange(1), scene.arm.continuous
+        )
         paper = TABLE1_MEMORY_K[agent.kind] * 1024
         rows.append(
             {

@@ -140,7 +140,7 @@ def load_agents(run: Path, config: TrainConfig, scene: Scene):
             f"{path}: holds '{arrays.get('kind')}' agents, config says '{config.agent.kind}'"
         )
     arm = scene.arm
-    agent = make_agent(config.agent, arm.lower, arm.upper, arrays["seeds"])
+    agent = make_agent(config.agent, arm.lower, arm.upper, arrays["seeds"], arm.continuous)
     try:
         agent.load_state(arrays)
     except (KeyError, ValueError) as exc:

@@ -95,7 +95,7 @@ class Trainer:
         self.sampler = StartSampler(
             self.sim, [np.random.default_rng([int(s), 0]) for s in self.seeds]
         )
-        self.agent = make_agent(config.agent, arm.lower, arm.upper, self.seeds)
+        self.agent = make_agent(config.agent, arm.lower, arm.upper, self.seeds, arm.continuous)
         self.cycle = 0
         self.rows: list[dict] = []
         self.total_steps = 0
