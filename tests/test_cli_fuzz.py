@@ -148,6 +148,15 @@ COMMANDS = {
         },
         always=("--links", "-o"),
     ).map(lambda rest: ["urdf", "make", *rest]),
+    "scene": _options(
+        {
+            "--urdf": _path(ARMS),
+            "--package-dir": _path(PACKAGE_DIRS),
+            "--seed": _values(*SEEDS),
+            "-o": _path(OUTPUTS),
+        },
+        always=("--urdf", "-o"),
+    ).map(lambda rest: ["scene", "make", *rest]),
     "demo": _options(
         {
             "--steps": _values(*SMALL),

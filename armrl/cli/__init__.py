@@ -5,6 +5,8 @@ Commands
 ``armrl info [--scene FILE] [--urdf FILE] [--package-dir DIR]``
     Describe an arm and its scene; ``--package-dir`` (repeatable, on every command that
     takes ``--urdf`` or ``--scene``) holds the packages of the URDF's ``package://`` meshes.
+``armrl scene make --urdf FILE [--package-dir DIR] [--seed S] -o SCENE.toml``
+    Write a scene fitted to a planar arm (:mod:`armrl.tools.scenemake`).
 ``armrl demo [--scene FILE] [--control torque|position] [--steps N]``
     Run a random policy in the environment and print what happened.
 ``armrl train EXPERIMENT [options]``
@@ -43,9 +45,8 @@ __all__ = ["build_parser", "main"]
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``armrl`` console script; returns the exit status."""
     args = build_parser().parse_args(argv)
-    name = " ".join(
-        ["armrl", args.command] + ([args.urdf_command] if args.command == "urdf" else [])
-    )
+    sub = {"urdf": "urdf_command", "scene": "scene_command"}.get(args.command)
+    name = " ".join(["armrl", args.command] + ([getattr(args, sub)] if sub else []))
     try:
         return args.func(args)
     except (ConfigError, SceneError, URDFError) as exc:

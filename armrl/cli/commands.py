@@ -7,6 +7,7 @@ import argparse
 import dataclasses
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from armrl.cli.options import check_output
@@ -129,6 +130,47 @@ def cmd_urdf_make(args: argparse.Namespace) -> int:
         raise ConfigError(str(exc)) from None
     arm = load_arm(args.output)  # what we write must load
     print(f"wrote {args.output}: {arm.n_joints} links, reach {arm.reach()[1]:.3f} m")
+    return 0
+
+
+def cmd_scene_make(args: argparse.Namespace) -> int:
+    """``armrl scene make``: write a scene fitted to an arm (:mod:`armrl.tools.scenemake`)."""
+    from armrl.model.scene import load_scene
+    from armrl.tools.scenemake import make_scene
+
+    out = check_output(args.output, "-o")
+    started = time.perf_counter()
+    made = make_scene(args.urdf, out, package_dirs=args.package_dir or (), seed=args.seed)
+    with warnings.catch_warnings():  # the URDF's warnings were shown once already
+        warnings.simplefilter("ignore")
+        load_scene(out)  # what we write must load
+    d, m, y = made.destination, made.measure, made.dynamics
+    print(f"wrote {out} in {time.perf_counter() - started:.1f} s")
+    print(
+        f"destination {d.goal.tolist()} (tolerance {d.tolerance:g} m): {d.branches} IK "
+        f"branch(es), {len(d.solutions)} representative solution(s), all collision-free: "
+        f"{bool(m.free.all())}"
+    )
+    print(
+        f"{len(made.obstacles)} obstacles: the straight joint-space paths to every "
+        f"representative collide from {m.share:.1%} of {m.starts} collision-free starts"
+    )
+    print(
+        f"time step {y.dt:g} s x {y.substeps} substeps (Eq. 7 stable below {y.bounds[1]:.3g} s "
+        f"on this arm), k1 = {y.k1:g}, k2 = {y.k2:g}, {y.max_steps} steps per trial"
+    )
+    if y.max_torque is not None:
+        print(
+            f"max_torque {y.max_torque:g} Nm for {y.missing} (effort 0 in the URDF): twice the "
+            f"largest gravity torque ({y.holding:.3g} Nm) plus {y.alpha:.3g} rad/s^2 times the "
+            f"largest inertia ({y.inertia:.3g} kg m^2), rounded up"
+        )
+    if m.share < 0.3 or not m.free.all():
+        print(
+            f"armrl scene make: warning: only {m.share:.1%} of the starts are blocked, or an IK "
+            "solution touches an obstacle: try another --seed",
+            file=sys.stderr,
+        )
     return 0
 
 

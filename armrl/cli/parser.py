@@ -260,6 +260,28 @@ def _basics(sub) -> None:
     m.add_argument("-o", "--output", required=True, help="the URDF file to write (required)")
     m.set_defaults(func=commands.cmd_urdf_make)
 
+    p = _parser(sub, "scene", "write scenes")
+    scene_sub = p.add_subparsers(dest="scene_command", required=True, metavar="SUBCOMMAND")
+    m = _parser(
+        scene_sub,
+        "make",
+        "write a scene fitted to a planar arm: destination, obstacles, time step, trial "
+        "length and torque limit, each explained in the file (docs/scene.md)",
+    )
+    m.add_argument("--urdf", required=True, help="URDF file or packaged arm name (required)")
+    m.add_argument(
+        "--package-dir",
+        action="append",
+        type=directory,
+        metavar="DIR",
+        help="folder that holds (or is) the package NAME of the URDF's package://NAME/... "
+        "mesh URIs, written into the scene's package_dirs (repeatable; default: none; "
+        "ROS_PACKAGE_PATH and installed description packages are searched too)",
+    )
+    m.add_argument("--seed", type=SEED, default=0, help="seed of every random draw")
+    m.add_argument("-o", "--output", required=True, help="the scene file to write (required)")
+    m.set_defaults(func=commands.cmd_scene_make)
+
     p = _parser(sub, "demo", "run a random policy in the environment")
     p.add_argument("--scene", help=SCENE_HELP)
     _package_dir(p)
