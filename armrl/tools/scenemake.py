@@ -259,15 +259,17 @@ def solution_set(chain: Chain, goal: np.ndarray, cells: int = 100_000) -> tuple:
 
 def _representatives(chain: Chain, q: np.ndarray, label: np.ndarray) -> tuple:
     """Up to four solutions of each of the three largest branches holding at least 1 % of
-    the solutions (a two-joint arm's branches are points), spread by farthest-point
-    sampling from the one farthest from the limits."""
+    the solutions (a two-joint arm's branches are points), 0.25 rad off the limits where
+    the branch allows, spread by farthest-point sampling from the one farthest from them."""
     sizes = np.bincount(label[label >= 0])
     order = [b for b in np.argsort(-sizes, kind="stable") if sizes[b] >= 0.01 * sizes.sum()][:3]
     reps, owner = [], []
     for rank, b in enumerate(order):
         members = q[label == b][:: max(1, int(sizes[b]) // 2000)]
         room = np.where(chain.wrap, np.pi, np.minimum(members - chain.lower, chain.upper - members))
-        chosen = [int(np.argmax(room.min(axis=1)))]
+        room = room.min(axis=1)
+        members, room = members[keep := room >= min(0.25, room.max())], room[keep]
+        chosen = [int(np.argmax(room))]
         while len(chosen) < min(4, len(members)):
             gap = np.linalg.norm(chain.diff(members[:, None], members[chosen][None]), axis=2)
             chosen.append(int(np.argmax(gap.min(axis=1))))
