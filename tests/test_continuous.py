@@ -121,3 +121,16 @@ def test_the_tile_coding_of_a_joint_without_limits_wraps_around(tmp_path):
     scene = scene_from_table(table, tmp_path / "scene.toml")
     trainer = Trainer(preset("q-pos", trials=2, cycles=1), scene=scene)
     assert trainer.agent.coder.periodic.tolist() == [False, False, True, False]
+
+
+def test_wrapping_never_leaves_the_range_and_starts_cover_the_circle(tmp_path):
+    from armrl.sim import sample_starts
+
+    assert wrap_angle(np.nextafter(np.pi, 0.0)) >= -np.pi  # rounding: clamped, no limit hit
+    table = {"urdf": str(wrist_urdf(tmp_path)), "goal": {"position": [0.9, 0.0]},
+             "sim": {"max_torque": 5.0}}  # fmt: skip
+    scene = scene_from_table(table, tmp_path / "scene.toml")
+    q = sample_starts(BatchSim(scene, 1), np.random.default_rng(0), 4000)
+    margin = scene.config.sim.start_margin
+    assert np.abs(q[:, 1]).max() > np.pi - margin / 4  # the wrist: the whole circle
+    assert np.abs(q[:, 0]).max() <= 50.0 - margin  # the limited joint keeps its margin

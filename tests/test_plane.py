@@ -169,3 +169,27 @@ def test_a_urdf_without_torque_limits_takes_the_scene_s(tmp_path):
     assert scene.arm.model.effortLimit.tolist() == [7.5, 50.0]
     sim = BatchSim(scene, 1, "torque")
     np.testing.assert_array_equal(sim.check_action(np.full((1, 2), 1e3)), [[7.5, 50.0]])
+
+
+@pytest.mark.parametrize("name", sorted(MOUNTS))
+def test_figure_4_s_inverse_kinematics_reach_the_destination_in_any_plane(tmp_path, name):
+    """The IK solutions Figure 4 marks put the tip on the destination, whichever way the
+    arm hangs and its links point at q = 0."""
+    from armrl.tools.report import ik_solutions
+
+    path = mounted(tmp_path, name)
+    arm = armrl.load_arm(path)
+    goal = arm.end_effector(np.array([0.7, -1.1]))
+    scene = scene_from_table(
+        {"urdf": str(path), "goal": {"position": goal.tolist()}}, tmp_path / "s.toml"
+    )
+    solutions = ik_solutions(scene)
+    for q in solutions:
+        np.testing.assert_allclose(arm.end_effector(q), goal, atol=1e-9)
+    assert np.abs(solutions[0] - solutions[1]).max() > 0.1  # two different branches
+    flat = scene_from_table(
+        {"urdf": "two_link", "goal": {"position": [0.55, 0.45]}}, tmp_path / "f.toml"
+    )
+    np.testing.assert_allclose(
+        ik_solutions(flat), [[-0.0954, 1.5608], [1.4661, -1.5608]], atol=1e-3
+    )

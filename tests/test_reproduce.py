@@ -117,8 +117,17 @@ def test_reproduce_out_is_treated_like_train_out(tmp_path, capsys):
     assert (out / "metrics.csv").read_bytes() == first  # untouched
     (out / "runs" / "ahc-pos" / "stale.tmp").write_text("")  # not a run file: refused
     assert main(["reproduce", "--out", str(out), "--force", *TINY]) == 2
-    assert "does not look like an armrl run directory" in capsys.readouterr().err
+    assert "not a reproduction (runs/ahc-pos/stale.tmp)" in capsys.readouterr().err
+    assert (out / "runs" / "ahc-pos" / "config.toml").is_file()  # nothing was deleted
     (out / "runs" / "ahc-pos" / "stale.tmp").unlink()
+    elsewhere = tmp_path / "my_runs" / "q-tor"  # a link out of the folder is never followed
+    elsewhere.mkdir(parents=True)
+    (elsewhere / "config.toml").write_text("experiment = 'q-tor'\n")
+    (out / "runs" / "q-tor").symlink_to(elsewhere)
+    assert main(["reproduce", "--out", str(out), "--force", *TINY]) == 2
+    assert "runs/q-tor" in capsys.readouterr().err
+    assert (elsewhere / "config.toml").is_file()
+    (out / "runs" / "q-tor").unlink()
     (out / "fig4_value_surface.png").unlink()  # one missing file: still a reproduction
     assert main(["reproduce", "--out", str(out), "--force", "--experiments", "q-pos",
                  *TINY[2:]]) == 0  # fmt: skip

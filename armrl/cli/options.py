@@ -37,8 +37,11 @@ def integer(low: int | None = None, high: int | None = None) -> Callable[[str], 
     return parse
 
 
-def number(low: float | None = None, *, above: bool = False) -> Callable[[str], float]:
-    """An argparse type: a finite float, at least ``low`` (greater than it if ``above``)."""
+def number(
+    low: float | None = None, *, above: bool = False, high: float | None = None
+) -> Callable[[str], float]:
+    """An argparse type: a finite float, at least ``low`` (greater than it if ``above``) and
+    at most ``high``."""
 
     def parse(text: str) -> float:
         try:
@@ -49,6 +52,8 @@ def number(low: float | None = None, *, above: bool = False) -> Callable[[str], 
             raise argparse.ArgumentTypeError(f"must be finite, got {text}")
         if low is not None and (value <= low if above else value < low):
             raise argparse.ArgumentTypeError(f"must be {'>' if above else '>='} {low}, got {text}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high:g}, got {text}")
         return value
 
     parse.__name__ = "number"
@@ -102,9 +107,13 @@ def check_output(path: str | os.PathLike, option: str, folder: bool = False) -> 
         raise ConfigError(f"{option} {out}: {above} is a file, not a directory")
     if not folder and above != out.parent:
         raise ConfigError(f"{option} {out}: the directory {out.parent} does not exist")
+    # where the output will be written: an existing folder itself, else the folder above
+    target = out if folder and out.is_dir() else above
     try:  # a real write: permission bits say nothing of read-only mounts, or to root
-        with tempfile.TemporaryFile(dir=above):
+        with tempfile.TemporaryFile(dir=target):
             pass
     except OSError as exc:
-        raise ConfigError(f"{option} {out}: cannot write in {above}: {exc.strerror}") from None
+        raise ConfigError(f"{option} {out}: cannot write in {target}: {exc.strerror}") from None
+    if not folder and out.exists() and not os.access(out, os.W_OK):
+        raise ConfigError(f"{option} {out}: exists and cannot be overwritten")
     return out

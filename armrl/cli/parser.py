@@ -23,6 +23,7 @@ from armrl.cli.options import (
     integer,
     number,
 )
+from armrl.model.urdfcheck import MAX_MASS, MAX_OFFSET
 
 EXIT_STATUS = (
     "exit status: 0 when the work is done; 2 for bad input (a usage error, a bad "
@@ -181,14 +182,14 @@ def _crosscheck(sub) -> None:
     _package_dir(p)
     p.add_argument(
         "--trajectories",
-        type=POSITIVE,
+        type=integer(1, 4096),
         default=8,
         metavar="K",
         help="random start states, run as K lanes",
     )
     p.add_argument(
         "--seconds",
-        type=number(0.0, above=True),
+        type=number(0.0, above=True, high=3600.0),
         default=1.0,
         metavar="T",
         help="duration of each trajectory",
@@ -196,7 +197,7 @@ def _crosscheck(sub) -> None:
     p.add_argument("--seed", type=SEED, default=0, help="seed of the random states")
     p.add_argument(
         "--configurations",
-        type=POSITIVE,
+        type=integer(1, 10**6),
         default=300,
         metavar="N",
         help="random configurations of the collision part",
@@ -252,10 +253,19 @@ def _basics(sub) -> None:
     urdf_sub = p.add_subparsers(dest="urdf_command", required=True, metavar="SUBCOMMAND")
     m = _parser(urdf_sub, "make", "write an n-link planar arm (solid-cylinder link inertias)")
     m.add_argument("--links", type=POSITIVE, required=True, help="number of links (required)")
-    m.add_argument("--lengths", type=number(), nargs="+", help="metres per link (default 1/n each)")
-    m.add_argument("--masses", type=number(), nargs="+", help="kg per link (default 0.5 each)")
-    m.add_argument("--radius", type=number(), default=0.03, help="link cylinder radius (m)")
-    m.add_argument("--effort", type=number(), default=100.0, help="joint effort limit (Nm)")
+    metres = number(0.0, above=True, high=MAX_OFFSET)
+    m.add_argument("--lengths", type=metres, nargs="+", help="metres per link (default 1/n each)")
+    m.add_argument(
+        "--masses",
+        type=number(0.0, above=True, high=MAX_MASS),
+        nargs="+",
+        help="kg per link (default 0.5 each)",
+    )
+    m.add_argument("--radius", type=metres, default=0.03, help="link cylinder radius (m)")
+    m.add_argument(
+        "--effort", type=number(0.0, above=True, high=1e9), default=100.0,
+        help="joint effort limit (Nm)",
+    )  # fmt: skip
     m.add_argument("--name", default="planar_arm", help="the robot's name in the URDF")
     m.add_argument("-o", "--output", required=True, help="the URDF file to write (required)")
     m.set_defaults(func=commands.cmd_urdf_make)

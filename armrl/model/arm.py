@@ -232,6 +232,11 @@ class Arm:
                 raise URDFError(f"{self.path}: tip frame '{tip_frame}' does not exist")
             frame = model.frames[model.getFrameId(tip_frame)]
             return frame.parentJoint - 1, frame.placement.translation.copy()
+        axis = self._axes[last - 1]  # the last joint's axis, in its own frame
+
+        def off_axis(p: np.ndarray) -> float:  # distance of a point from that axis
+            return float(np.linalg.norm(p - (p @ axis) * axis))
+
         parents = {f.parentFrame for f in model.frames}
         leaves = [
             f
@@ -242,10 +247,10 @@ class Arm:
             and model.frames[f.parentFrame].type == pin.FrameType.FIXED_JOINT
         ]
         if leaves:
-            best = max(leaves, key=lambda f: np.linalg.norm(f.placement.translation[:2]))
+            best = max(leaves, key=lambda f: off_axis(f.placement.translation))
             return last - 1, best.placement.translation.copy()
         ends = [
-            c.end if np.linalg.norm(c.end[:2]) >= np.linalg.norm(c.start[:2]) else c.start
+            c.end if off_axis(c.end) >= off_axis(c.start) else c.start
             for c in self.cylinders
             if c.joint == last - 1
         ]
@@ -255,12 +260,12 @@ class Arm:
                 for g in self.collision_model.geometryObjects
                 if g.parentJoint == last
             ]
-        if not ends or max(np.linalg.norm(p[:2]) for p in ends) < 1e-9:
+        if not ends or max(off_axis(p) for p in ends) < 1e-9:
             raise URDFError(
                 f"{self.path}: cannot find the end effector: add a fixed tip link "
                 "or a collision shape off the last joint's axis to the last link"
             )
-        return last - 1, max(ends, key=lambda p: np.linalg.norm(p[:2])).copy()
+        return last - 1, max(ends, key=off_axis).copy()
 
     # -- kinematics -----------------------------------------------------------------------------
     def joint_frames(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -52,8 +52,12 @@ def reward_law(config) -> RewardLaw:
 
 @kernel(inline="always")
 def wrap_angle(x):  # pragma: no cover
-    """``x`` in ``[-pi, pi)``: the angle of a joint without limits (``continuous``)."""
-    return x - TWO_PI * np.floor((x + np.pi) / TWO_PI)
+    """``x`` in ``[-pi, pi)``: the angle of a joint without limits (``continuous``).
+
+    Rounding can put ``x - 2 pi floor(...)`` one ulp below ``-pi`` (for ``x`` just below
+    ``pi``), which would be past the joint's range: it is clamped to ``-pi``."""
+    y = x - TWO_PI * np.floor((x + np.pi) / TWO_PI)
+    return max(y, -np.pi)
 
 
 @kernel(inline="always")

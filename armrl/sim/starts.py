@@ -43,7 +43,8 @@ def valid_starts_reference(sim: BatchSim, q: np.ndarray) -> np.ndarray:
 def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.ndarray:
     """Draw ``count`` random collision-free configurations ``(count, n)`` from ``rng``.
 
-    Angles are uniform within the joint limits less ``sim.start_margin``; a draw is
+    Angles are uniform within the joint limits less ``sim.start_margin`` (over the whole
+    circle for a joint without limits); a draw is
     rejected if the arm touches an obstacle or its end effector already lies within
     twice the goal tolerance of the destination.
 
@@ -53,7 +54,8 @@ def sample_starts(sim: BatchSim, rng: np.random.Generator, count: int) -> np.nda
         If 1000 rounds of draws find too few such configurations.
     """
     arm, cfg = sim.arm, sim.scene.config
-    lo, hi = arm.lower + cfg.sim.start_margin, arm.upper - cfg.sim.start_margin
+    margin = np.where(arm.continuous, 0.0, cfg.sim.start_margin)  # no limit to keep off
+    lo, hi = arm.lower + margin, arm.upper - margin
     out = np.empty((0, sim.n))
     for _ in range(1000):
         q = rng.uniform(lo, hi, size=(max(2 * count, 16), sim.n))

@@ -20,6 +20,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle, Patch, Polygon  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from armrl.model.plane import world_axes  # noqa: E402
 from armrl.model.scene import Scene  # noqa: E402
 from armrl.sim import GOAL, BatchSim, StartSampler, StepResult, sample_starts  # noqa: E402
 from armrl.train.loop import step_loop  # noqa: E402
@@ -395,17 +396,25 @@ def fig2_trajectories(
 
 
 def ik_solutions(scene: Scene) -> np.ndarray:
-    """Both inverse-kinematics solutions ``(2, 2)`` of a two-link arm's destination."""
+    """Both inverse-kinematics solutions ``(2, 2)`` of a two-link arm's destination, in joint
+    angles: solved for the links' angles in the plane, then turned into ``q`` by the links'
+    directions at ``q = 0`` and the sign of each joint's axis along the plane's z (an arm
+    hung in any plane, its links pointing anywhere at ``q = 0``)."""
     arm = scene.arm
     _, pos = arm.joint_frames(np.zeros(2))
-    l1 = np.linalg.norm(pos[1, :2] - pos[0, :2])
-    l2 = np.linalg.norm(arm.tip_local[:2])
-    x, y = scene.goal - arm.base_xy
+    p0, p1, tip = pos[0, :2], pos[1, :2], arm.end_effector(np.zeros(2))
+    l1, l2 = np.linalg.norm(p1 - p0), np.linalg.norm(tip - p1)
+    a1 = np.arctan2(*(p1 - p0)[::-1])  # link 1's angle at q = 0
+    a2 = np.arctan2(*(tip - p1)[::-1]) - a1  # link 2's, relative to link 1
+    signs = np.sign(world_axes(arm.model)[:, 2])
+    x, y = scene.goal - p0
     c2 = np.clip((x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0, 1.0)
     out = []
     for sign in (1.0, -1.0):
         t2 = sign * np.arccos(c2)
-        out.append([np.arctan2(y, x) - np.arctan2(l2 * np.sin(t2), l1 + l2 * np.cos(t2)), t2])
+        t1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(t2), l1 + l2 * np.cos(t2))
+        q = np.array([signs[0] * (t1 - a1), signs[1] * (t2 - a2)])
+        out.append(np.arctan2(np.sin(q), np.cos(q)))  # in (-pi, pi]
     return np.array(out)
 
 

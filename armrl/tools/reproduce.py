@@ -41,7 +41,14 @@ from armrl.tools.report import (
     write_table2,
 )
 from armrl.train.presets import EXPERIMENTS, preset
-from armrl.train.runs import clear_run, write_agents, write_config, write_metrics, write_summary
+from armrl.train.runs import (
+    RUN_FILES,
+    clear_run,
+    write_agents,
+    write_config,
+    write_metrics,
+    write_summary,
+)
 from armrl.train.trainer import COMPILE_NOTICE, Trainer, evaluate
 
 
@@ -94,15 +101,26 @@ def prepare_out(out: Path, force: bool = False) -> None:
     if not out.is_dir() or not any(out.iterdir()):
         return
     own = {*OUTPUTS, *(f"{name}.tmp" for name in OUTPUTS)}
+    run_files = {*RUN_FILES, *(f"{name}.tmp" for name in RUN_FILES)}
     runs = out / "runs"
-    foreign = [p.name for p in out.iterdir() if p != runs and (p.name not in own or p.is_dir())]
-    if runs.exists():
-        if not runs.is_dir():
+
+    def plain_file(p: Path) -> bool:  # never follow a link out of the folder
+        return p.is_file() and not p.is_symlink()
+
+    foreign = [p.name for p in out.iterdir() if p != runs and not (p.name in own and plain_file(p))]
+    if runs.exists() or runs.is_symlink():
+        if runs.is_symlink() or not runs.is_dir():
             foreign.append("runs")
         else:
-            foreign += [
-                f"runs/{p.name}" for p in runs.iterdir() if p.name not in EXPERIMENTS or p.is_file()
-            ]
+            for run in runs.iterdir():
+                if run.name not in EXPERIMENTS or run.is_symlink() or not run.is_dir():
+                    foreign.append(f"runs/{run.name}")
+                    continue
+                foreign += [
+                    f"runs/{run.name}/{p.name}"
+                    for p in run.iterdir()
+                    if not (p.name in run_files and plain_file(p))
+                ]
     if foreign:
         raise ConfigError(
             f"{out}: holds files that are not a reproduction ({', '.join(sorted(foreign))}); "
@@ -112,9 +130,9 @@ def prepare_out(out: Path, force: bool = False) -> None:
         raise ConfigError(
             f"{out} already holds a reproduction; use --force to overwrite it, or another --out"
         )
-    if runs.is_dir():
+    if runs.is_dir():  # every entry checked above: only armrl's files, no links
         for run in sorted(runs.iterdir()):
-            clear_run(run)  # refuses, deleting nothing, a run folder with other files
+            clear_run(run)
             run.rmdir()
         runs.rmdir()
     for path in out.iterdir():

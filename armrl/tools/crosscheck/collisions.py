@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 
-from armrl.model.collision import OBSTACLE_HEIGHT, CollisionChecker, Obstacle
+from armrl.model.collision import CollisionChecker, Obstacle
 from armrl.model.scene import Scene
 from armrl.tools.crosscheck.engines import Bullet, Perturbation
 from armrl.tools.crosscheck.inputs import random_obstacles, sample_q
@@ -15,15 +15,16 @@ from armrl.tools.crosscheck.inputs import random_obstacles, sample_q
 QUERY_DISTANCE = 10.0  # m: getClosestPoints reports pairs closer than this
 
 
-def _bullet_obstacle(p, client, o: Obstacle, arm, shift: float) -> int:
+def _bullet_obstacle(p, client, o: Obstacle, arm, shift: float, height: float) -> int:
     """An obstacle in PyBullet's world: its pose in the arm's plane frame turned back into
-    world coordinates (``arm.plane``, :mod:`armrl.model.plane`)."""
+    world coordinates (``arm.plane``, :mod:`armrl.model.plane`), as tall as coal's
+    (``height``: :func:`armrl.model.collision.obstacle_height`)."""
     if o.kind == "circle":
         shape = p.createCollisionShape(
-            p.GEOM_CYLINDER, radius=o.radius, height=OBSTACLE_HEIGHT, physicsClientId=client
+            p.GEOM_CYLINDER, radius=o.radius, height=height, physicsClientId=client
         )
     else:
-        half = [o.size[0] / 2, o.size[1] / 2, OBSTACLE_HEIGHT / 2]
+        half = [o.size[0] / 2, o.size[1] / 2, height / 2]
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
     to_world = arm.plane.T
     c, s = np.cos(o.angle), np.sin(o.angle)
@@ -62,7 +63,10 @@ def check_collisions(scene: Scene, configurations: int, band: float, rng, pertur
     bullet = Bullet(arm.path, arm, 0.01, (0.0, 0.0, 0.0), Perturbation())
     p, c = bullet.p, bullet.client
     try:
-        bodies = [_bullet_obstacle(p, c, o, arm, perturb.obstacle_shift) for o in obstacles]
+        bodies = [
+            _bullet_obstacle(p, c, o, arm, perturb.obstacle_shift, checker.height)
+            for o in obstacles
+        ]
         theirs = np.full_like(ours, QUERY_DISTANCE)
         for k in range(configurations):
             bullet.set_state(q[k])
