@@ -213,3 +213,16 @@ def test_every_oddity_at_once_through_the_pipeline(tmp_path, capsys, mount):
     assert code == 0, report["failures"]
     assert report["dynamics"]["acceleration_pybullet"] < 1e-9
     assert page.stat().st_size > 10_000
+
+
+def test_crosscheck_of_a_urdf_alone_without_torque_limits():
+    """``armrl crosscheck --urdf`` on example-robot-data's pendulum (``effort="0"``), with no
+    scene to give ``sim.max_torque``: the check's own torque bound applies."""
+    path = ARMS["double_pendulum_simple"]
+    if not path.is_file():
+        pytest.skip(f"{path} is not installed")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        code = main(["crosscheck", "--urdf", str(path), "--trajectories", "2", "--seconds",
+                     "0.2", "--configurations", "20", "--json"])  # fmt: skip
+    assert code == 0

@@ -28,10 +28,9 @@ import pinocchio as pin
 from armrl.errors import URDFError
 from armrl.model import packages
 from armrl.model.data import packaged_names, resolve
-from armrl.model.plane import plane_of, to_plane_frame, world_axes
+from armrl.model.plane import AXIS_TOL, plane_of, to_plane_frame, world_axes
 from armrl.model.urdfcheck import check_structure, parse_xml, unlimit
 
-_AXIS_TOL = 1e-9
 GRAVITY = (0.0, 0.0, -9.81)  # the world's, m/s^2
 
 
@@ -187,7 +186,7 @@ class Arm:
         pin.forwardKinematics(model, data, pin.neutral(model))
         axes = []
         for k, w in enumerate(world_axes(model)):
-            if abs(abs(w[2]) - 1.0) > _AXIS_TOL or np.linalg.norm(w[:2]) > _AXIS_TOL:
+            if abs(abs(w[2]) - 1.0) > AXIS_TOL or np.linalg.norm(w[:2]) > AXIS_TOL:
                 raise URDFError(  # plane_of has made every axis parallel to z: a bug if here
                     f"{self.path}: joint '{model.names[k + 1]}' turns about "
                     f"{np.round(w, 6).tolist()} in the plane frame, not about its z"

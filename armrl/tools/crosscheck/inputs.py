@@ -12,13 +12,17 @@ import numpy as np
 from armrl.model.arm import Arm, load_arm
 from armrl.model.collision import Obstacle
 from armrl.model.scene import Scene, scene_from_table
+from armrl.tools.scenemake import choose_dynamics
 
 
 def scene_for_urdf(
     urdf: str | os.PathLike, package_dirs: Iterable[str | os.PathLike] = ()
 ) -> Scene:
     """A scene of the URDF alone: no obstacles, default timing and gains, a reachable goal;
-    ``package_dirs`` are searched first for its ``package://`` packages."""
+    ``package_dirs`` are searched first for its ``package://`` packages.  An arm whose URDF
+    gives a joint no torque limit gets the time step, gains and ``sim.max_torque`` that
+    ``armrl scene make`` would choose (:func:`armrl.tools.scenemake.choose_dynamics`):
+    such arms (example-robot-data's) are often too light for the default time step."""
     urdf, package_dirs = Path(urdf), tuple(package_dirs)
     arm = load_arm(urdf, package_dirs=package_dirs)
     inner, outer = arm.reach()
@@ -28,6 +32,10 @@ def scene_for_urdf(
         "urdf": urdf.name,
         "goal": {"position": goal.tolist(), "tolerance": 0.01},
     }
+    if (arm.effort <= 0).any():
+        dyn = choose_dynamics(arm, np.random.default_rng(0), 0.05 * outer)
+        table["sim"] = {"dt": dyn.dt, "substeps": dyn.substeps, "max_torque": dyn.max_torque}
+        table["pd"] = {"k1": dyn.k1, "k2": dyn.k2}
     return scene_from_table(table, base=urdf.parent, package_dirs=package_dirs)
 
 
