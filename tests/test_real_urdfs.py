@@ -115,7 +115,10 @@ def test_crosscheck_under_gravity(real, capsys):
         )  # fmt: skip
     report = json.loads(capsys.readouterr().out)
     assert report["gravity"] == [0.0, 0.0, -9.81]
-    if name == "two_joint_robot":  # link_1's inertia is no rigid body's: the engines part
+    # TwoJointRobot: MuJoCo refuses link_1's inertia (no rigid body's), and PyBullet's
+    # accelerations part from Pinocchio's by about 0.7 (relative); why is not established:
+    # the tensor breaks the triangle inequality and has large products (ixy = 0.0125)
+    if name == "two_joint_robot":
         assert code == 1 and "mujoco_error" in report["dynamics"]
         assert any("acceleration error vs pybullet" in f for f in report["failures"])
         with pytest.warns(UserWarning, match="link 'link_1'.*triangle inequality"):

@@ -162,7 +162,7 @@ def _check_inertial(link: ET.Element, path: Path) -> float:
             f"{path}: link '{name}': its principal moments of inertia "
             f"{np.round(moments, 9).tolist()} break the triangle inequality (the two smaller "
             "must add up to the largest): no rigid body has them. Pinocchio simulates the "
-            "tensor as written; MuJoCo refuses it and PyBullet's dynamics differ from it",
+            "tensor as written; MuJoCo refuses such a link",
             stacklevel=4,
         )
     return mass
