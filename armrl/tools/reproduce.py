@@ -42,7 +42,7 @@ from armrl.tools.report import (
 )
 from armrl.train.presets import EXPERIMENTS, preset
 from armrl.train.runs import (
-    RUN_FILES,
+    RUN_FILE_NAMES,
     clear_run,
     write_agents,
     write_config,
@@ -101,7 +101,6 @@ def prepare_out(out: Path, force: bool = False) -> None:
     if not out.is_dir() or not any(out.iterdir()):
         return
     own = {*OUTPUTS, *(f"{name}.tmp" for name in OUTPUTS)}
-    run_files = {*RUN_FILES, *(f"{name}.tmp" for name in RUN_FILES)}
     runs = out / "runs"
 
     def plain_file(p: Path) -> bool:  # never follow a link out of the folder
@@ -119,7 +118,7 @@ def prepare_out(out: Path, force: bool = False) -> None:
                 foreign += [
                     f"runs/{run.name}/{p.name}"
                     for p in run.iterdir()
-                    if not (p.name in run_files and plain_file(p))
+                    if not (p.name in RUN_FILE_NAMES and plain_file(p))
                 ]
     if foreign:
         raise ConfigError(

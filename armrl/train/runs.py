@@ -51,6 +51,8 @@ from armrl.train.trainer import METRIC_COLUMNS, Trainer
 
 FORMAT_VERSION = 1
 RUN_FILES = ("config.toml", "metrics.csv", "summary.json", "agents.npz", NAME)
+# the names clear_run may delete: the run files and the temporary files of their atomic writes
+RUN_FILE_NAMES = frozenset({*RUN_FILES, *(f"{name}.tmp" for name in RUN_FILES)})
 
 
 def write_config(out: Path, config: TrainConfig) -> None:
@@ -282,16 +284,15 @@ def save_cycle(out: Path, trainer: Trainer, wall: float) -> None:
 
 def clear_run(out: Path) -> None:
     """Delete the run in ``out`` (``armrl train --force``), refusing a directory that holds
-    anything but armrl's own run files (:data:`RUN_FILES` and their temporary files).
+    anything but armrl's own run files (:data:`RUN_FILE_NAMES`).
 
     Raises
     ------
     armrl.ConfigError
         Naming the unexpected entries; nothing is deleted.
     """
-    own = set(RUN_FILES) | {f"{name}.tmp" for name in RUN_FILES}
     entries = sorted(out.iterdir())
-    unexpected = [p.name for p in entries if p.name not in own or p.is_dir()]
+    unexpected = [p.name for p in entries if p.name not in RUN_FILE_NAMES or p.is_dir()]
     if unexpected:
         raise ConfigError(
             f"--force: {out} does not look like an armrl run directory; it also holds "
