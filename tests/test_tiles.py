@@ -40,8 +40,8 @@ def random_states(coder: TileCoder, rng: np.random.Generator, count: int) -> np.
 
 def cells(coder: TileCoder, idx: np.ndarray) -> np.ndarray:
     """Cell coordinates ``(B, T, d)`` of indices ``(B, T)``."""
-    local = idx % coder.per_tiling
-    return (local[..., None] // coder.strides) % (coder.tiles + 1)
+    local = idx - coder.base
+    return (local[..., None] // np.maximum(coder.strides, 1)) % (coder.tiles + 1)
 
 
 # -- tile coder ------------------------------------------------------------------------------------
@@ -52,8 +52,8 @@ def test_for_arm_box_and_size(coder):
     np.testing.assert_array_equal(coder.upper, [2.8, v, 2.6, v])
     np.testing.assert_array_equal(coder.tiles, [cfg.angle_tiles, cfg.velocity_tiles] * 2)
     assert coder.tilings == cfg.tilings
-    assert coder.per_tiling == np.prod(coder.tiles + 1)
-    assert coder.size == coder.tilings * coder.per_tiling
+    np.testing.assert_array_equal(coder.blocks, np.prod(coder.tiles + 1))
+    assert coder.size == coder.tilings * np.prod(coder.tiles + 1)
 
 
 def test_indices_one_per_tiling_in_its_block(coder):
@@ -64,7 +64,7 @@ def test_indices_one_per_tiling_in_its_block(coder):
     assert idx.shape == (len(x), coder.tilings) and idx.dtype == np.int64
     assert (idx >= 0).all() and (idx < coder.size).all()
     block = np.broadcast_to(np.arange(coder.tilings), idx.shape)
-    np.testing.assert_array_equal(idx // coder.per_tiling, block)
+    np.testing.assert_array_equal(idx // coder.blocks[0], block)
 
 
 def test_indices_deterministic(coder):
@@ -271,7 +271,7 @@ def test_three_link_coder_is_hashed_and_keeps_the_tiling_blocks():
     cfg = CMACConfig(max_cells=4096)
     lo, hi = np.full(3, -2.6), np.full(3, 2.6)
     coder = TileCoder.for_arm(lo, hi, cfg)
-    assert coder.hashed and coder.cells == 7 * 6 * 7 * 6 * 7 * 6
+    assert coder.hashed and (coder.cells == 7 * 6 * 7 * 6 * 7 * 6).all()
     assert coder.size == cfg.tilings * 4096
     x = np.random.default_rng(0).uniform(-2.5, 2.5, (500, 6))
     idx = coder.indices(x)

@@ -12,22 +12,35 @@ of those cells.  A *periodic* dimension (the angle of a joint without limits, ke
 ``[-pi, pi)``) wraps instead: its cell index is taken modulo ``tiles[k]``, so the cells
 at ``-pi`` and ``+pi`` are one and nearby angles on either side share cells.
 
-The weight table is dense (``T * prod(tiles + 1)`` weights) unless a tiling has more
-than ``max_cells`` cells (arms of three or more links), which are then hashed into
-``max_cells`` weights; either way the indices are deterministic.  The learners hold
-their CMACs' weights (:mod:`armrl.learn.ahc`, :mod:`armrl.learn.qlearning`) and use
-:func:`tile_lane` inside their kernels.
+*Mixed orders* (Sutton 1996, the Acrobot's 48 tilings): besides the tilings over the
+whole state, groups of tilings may each cover only a subset of its dimensions (every
+single variable, pair or triple; each joint's angle and velocity; all the angles; all
+the velocities), ignoring the others.  Such a tiling generalises across the
+dimensions it ignores, and its few cells learn fast; the tilings over all dimensions
+keep the detail.  :data:`SUBSETS` names the groups (``CMACConfig.groups``).
+
+Each tiling has its own block of the weight vector: dense (``prod(tiles + 1)`` over its
+dimensions) unless it has more than ``max_cells`` cells (a tiling over the whole state
+of an arm of three or more links), which are then hashed into ``max_cells`` weights;
+either way the indices are deterministic.  The learners hold their CMACs' weights
+(:mod:`armrl.learn.ahc`, :mod:`armrl.learn.qlearning`) and use :func:`tile_lane` inside
+their kernels.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
 from typing import NamedTuple
 
 import numpy as np
 
 from armrl.config import field
+from armrl.errors import ConfigError
 from armrl.jit import kernel
+
+# The subsets of an arm's state ``[theta_1, dtheta_1, ...]`` a group of tilings may cover.
+SUBSETS = ("singles", "pairs", "triples", "joints", "angles", "velocities")
 
 
 @dataclass(frozen=True)
@@ -46,6 +59,49 @@ class CMACConfig:
         choices=("float32", "float64"),
         doc="weight precision (sums and updates are computed in float64)",
     )
+    groups: tuple[str, ...] = field(
+        (),
+        doc="tilings over subsets of the state besides the `tilings` over all of it "
+        "(mixed orders, Sutton 1996), each 'SUBSET:COUNT', COUNT tilings per subset; SUBSET is "
+        "singles, pairs or triples (every subset of that many variables), joints (each "
+        "joint's angle and velocity), angles or velocities (all of them); "
+        "e.g. ['triples:3', 'pairs:2', 'singles:3']",
+    )
+
+    def __post_init__(self) -> None:
+        """Each group must parse, as :class:`~armrl.errors.ConfigError` naming the key."""
+        parse_groups(self.groups)
+
+
+def parse_groups(groups: tuple[str, ...]) -> list[tuple[str, int]]:
+    """``[(subset, count), ...]`` of ``CMACConfig.groups`` entries ``'SUBSET:COUNT'``.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``groups`` and the entry, for an unknown subset or a count outside 1..64.
+    """
+    out = []
+    for entry in groups:
+        name, _, count = str(entry).partition(":")
+        if name not in SUBSETS or not count.isdigit() or not 1 <= int(count) <= 64:
+            raise ConfigError(
+                f"groups: {entry!r} must be 'SUBSET:COUNT' with SUBSET one of "
+                f"{', '.join(SUBSETS)} and COUNT in 1..64"
+            )
+        out.append((name, int(count)))
+    return out
+
+
+def subsets(name: str, n: int) -> list[tuple[int, ...]]:
+    """The dimensions of the state ``[theta_1, dtheta_1, ...]`` of an ``n``-joint arm that
+    each tiling of the group ``name`` (one of :data:`SUBSETS`) covers."""
+    d = 2 * n
+    if name in ("singles", "pairs", "triples"):
+        return list(combinations(range(d), SUBSETS.index(name) + 1))
+    if name == "joints":
+        return [(2 * j, 2 * j + 1) for j in range(n)]
+    return [tuple(range(0 if name == "angles" else 1, d, 2))]
 
 
 class Coding(NamedTuple):
@@ -55,9 +111,10 @@ class Coding(NamedTuple):
     inv_width: np.ndarray  # (d,) float64: cells per unit of each dimension
     tiles: np.ndarray  # (d,) int64: cells per dimension per tiling
     offsets: np.ndarray  # (T, d) float64: each tiling's shift, in cells
-    strides: np.ndarray  # (d,) int64: of the dense cell index
-    per_tiling: int  # weights per tiling
-    hashed: bool  # cells hashed into ``per_tiling`` weights
+    strides: np.ndarray  # (T, d) int64: of each tiling's dense cell index (0: ignored)
+    base: np.ndarray  # (T,) int64: where each tiling's block of weights starts
+    blocks: np.ndarray  # (T,) int64: weights per tiling
+    hashed: np.ndarray  # (T,) bool: the tiling's cells hashed into its block
     periodic: np.ndarray  # (d,) bool: dimensions whose cells wrap around
     wraps: bool  # whether any does
 
@@ -72,17 +129,27 @@ class TileCoder:
     tiles
         Cells per dimension per tiling, ``(d,)``.
     tilings
-        Number of tilings ``T``.
+        Number of tilings over all ``d`` dimensions.
     max_cells
         A tiling with more cells than this is hashed into ``max_cells`` weights
         (Albus's hashing: distant cells may share a weight).  Dense otherwise.
     periodic
         ``(d,)`` bool: dimensions whose cells wrap around (default none).
+    groups
+        Further tilings over subsets of the dimensions: ``[(dims, count), ...]``, ``count``
+        tilings over the dimensions ``dims`` each (default none).
 
     Attributes
     ----------
+    tilings
+        ``T``, all the tilings: ``tilings`` plus those of the groups.
+    dims
+        ``(T, d)`` bool: the dimensions each tiling covers.
+    blocks
+        ``(T,)``: weights per tiling, ``prod(tiles + 1)`` over its dimensions, or
+        ``max_cells`` hashed.
     size
-        Number of weights of one CMAC: ``T * prod(tiles + 1)``, or ``T * max_cells`` hashed.
+        Number of weights of one CMAC, ``blocks.sum()``.
     """
 
     def __init__(
@@ -93,29 +160,46 @@ class TileCoder:
         tilings: int,
         max_cells: int | None = None,
         periodic: np.ndarray | None = None,
+        groups: list[tuple[tuple[int, ...], int]] | None = None,
     ) -> None:
         self.lower = np.asarray(lower, dtype=np.float64)
         self.upper = np.asarray(upper, dtype=np.float64)
         self.tiles = np.asarray(tiles, dtype=np.int64)
         if not (self.lower < self.upper).all():
             raise ValueError("TileCoder: lower must be below upper in every dimension")
-        self.tilings, self.dim = int(tilings), len(self.lower)
+        self.dim = len(self.lower)
         self.periodic = (
             np.zeros(self.dim, dtype=np.bool_)
             if periodic is None
             else np.asarray(periodic, dtype=np.bool_)
         )
         self.inv_width = self.tiles / (self.upper - self.lower)
-        cells = self.tiles + 1
-        self.strides = np.concatenate([np.cumprod(cells[::-1])[::-1][1:], [1]]).astype(np.int64)
-        self.cells = int(np.prod(cells))
-        self.hashed = max_cells is not None and self.cells > max_cells
-        self.per_tiling = int(max_cells) if self.hashed else self.cells
-        self.size = self.tilings * self.per_tiling
-        disp = 2 * np.arange(self.dim) + 1
-        self.offsets = (
-            (np.arange(self.tilings)[:, None] * disp[None, :]) % self.tilings
-        ) / self.tilings
+        dims, offsets = [], []
+        for subset, count in [(tuple(range(self.dim)), int(tilings)), *(groups or [])]:
+            disp = 2 * np.arange(len(subset)) + 1  # 1, 3, 5, ... over the covered dimensions
+            for t in range(count):
+                dims.append(np.isin(np.arange(self.dim), subset))
+                offset = np.zeros(self.dim)
+                offset[list(subset)] = ((t * disp) % count) / count
+                offsets.append(offset)
+        self.dims, self.offsets = np.array(dims, dtype=np.bool_), np.array(offsets)
+        self.tilings = len(self.dims)
+        cells = np.where(self.dims, self.tiles + 1, 1)  # (T, d)
+        self.strides = np.where(
+            self.dims, np.cumprod(cells[:, ::-1], axis=1)[:, ::-1] // cells, 0
+        ).astype(np.int64)
+        self.cells = np.prod(cells, axis=1)  # (T,): cells of each tiling
+        self.hashed_tilings = (
+            self.cells > max_cells if max_cells is not None else np.zeros(self.tilings, bool)
+        )
+        self.blocks = np.where(self.hashed_tilings, max_cells or 0, self.cells).astype(np.int64)
+        self.base = np.concatenate([[0], np.cumsum(self.blocks)[:-1]]).astype(np.int64)
+        self.size = int(self.blocks.sum())
+
+    @property
+    def hashed(self) -> bool:
+        """Whether any tiling is hashed."""
+        return bool(self.hashed_tilings.any())
 
     @classmethod
     def for_arm(
@@ -126,7 +210,8 @@ class TileCoder:
         continuous: np.ndarray | None = None,
     ) -> TileCoder:
         """The coder of an arm's state ``[theta_1, dtheta_1, ...]`` from its joint limits;
-        the angles of the joints ``continuous`` ``(n,)`` (without limits) are periodic."""
+        the angles of the joints ``continuous`` ``(n,)`` (without limits) are periodic, and
+        ``config.groups`` adds tilings over subsets of the state."""
         n = len(lower)
         wrap = np.zeros(n, dtype=bool) if continuous is None else np.asarray(continuous, bool)
         v = config.velocity_range
@@ -134,7 +219,12 @@ class TileCoder:
         hi = np.stack([upper, np.full(n, v)], axis=1).ravel()
         tiles = np.tile([config.angle_tiles, config.velocity_tiles], n)
         periodic = np.stack([wrap, np.zeros(n, dtype=bool)], axis=1).ravel()
-        return cls(lo, hi, tiles, config.tilings, config.max_cells, periodic)
+        groups = [
+            (dims, count)
+            for name, count in parse_groups(config.groups)
+            for dims in subsets(name, n)
+        ]
+        return cls(lo, hi, tiles, config.tilings, config.max_cells, periodic, groups)
 
     def indices(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Active cell of every tiling for a batch of states.
@@ -167,8 +257,9 @@ class TileCoder:
             self.tiles,
             self.offsets,
             self.strides,
-            self.per_tiling,
-            self.hashed,
+            self.base,
+            self.blocks,
+            self.hashed_tilings,
             self.periodic,
             bool(self.periodic.any()),
         )
@@ -178,11 +269,13 @@ class TileCoder:
 def tile_lane(x, b, coder, out):  # pragma: no cover
     """Active cells ``out[b]`` ``(T,)`` of the state ``x[b]``; ``coder`` is a :class:`Coding`."""
     lower, inv_width, tiles, offsets = coder.lower, coder.inv_width, coder.tiles, coder.offsets
-    strides, per_tiling, hashed = coder.strides, coder.per_tiling, coder.hashed
+    strides, base, blocks, hashed = coder.strides, coder.base, coder.blocks, coder.hashed
     periodic, wraps = coder.periodic, coder.wraps
     for t in range(offsets.shape[0]):
         cell = 0
         for k in range(x.shape[1]):
+            if strides[t, k] == 0:  # a dimension this tiling ignores
+                continue
             c = int(np.floor((x[b, k] - lower[k]) * inv_width[k] + offsets[t, k]))
             if wraps and periodic[k]:
                 c = c % tiles[k]  # Python's modulo: in [0, tiles) for negative c too
@@ -190,13 +283,13 @@ def tile_lane(x, b, coder, out):  # pragma: no cover
                 c = 0
             elif c > tiles[k]:
                 c = tiles[k]
-            cell += c * strides[k]
-        if hashed:  # SplitMix64's finaliser of (cell, tiling), reduced to the table
+            cell += c * strides[t, k]
+        if hashed[t]:  # SplitMix64's finaliser of (cell, tiling), reduced to the block
             z = np.uint64(cell) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(t + 1)
             z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
             z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-            cell = int((z ^ (z >> np.uint64(31))) % np.uint64(per_tiling))
-        out[b, t] = t * per_tiling + cell
+            cell = int((z ^ (z >> np.uint64(31))) % np.uint64(blocks[t]))
+        out[b, t] = base[t] + cell
 
 
 @kernel

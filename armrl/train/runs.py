@@ -188,12 +188,15 @@ def _resolved(trainer: Trainer) -> dict:
     per CMAC weight (Table 1's divided by the tilings), the bounds on sigma (AHC), the
     CMAC's layout and whether it is hashed."""
     agent, cfg = trainer.agent, trainer.config.agent
+    blocks = agent.coder.blocks
     alpha, beta = agent.step_sizes if cfg.kind == "ahc" else (None, agent.step_size)
     out = {
         "beta_per_weight": beta,
         "tilings": agent.coder.tilings,
         "hashed": bool(agent.coder.hashed),
-        "weights_per_tiling": int(agent.coder.per_tiling),
+        "weights_per_tiling": (
+            int(blocks[0]) if (blocks == blocks[0]).all() else [int(b) for b in blocks]
+        ),
     }
     if cfg.kind == "ahc":
         out["alpha_per_weight"] = alpha
