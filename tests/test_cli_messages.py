@@ -56,18 +56,20 @@ def test_packaged_arms_and_scenes_load_by_name_from_any_directory(tmp_path, monk
     from armrl.model.data import data_path, packaged_names
 
     monkeypatch.chdir(tmp_path)
-    assert packaged_names("urdf") == ["three_link", "two_link", "two_link_vertical"]
-    assert packaged_names("scenes") == ["paper", "three_link", "vertical"]
+    arms = ["five_link", "four_link", "three_link", "two_link", "two_link_vertical"]
+    assert packaged_names("urdf") == arms
+    assert packaged_names("scenes") == ["five_link", "four_link", "paper", "three_link", "vertical"]
     assert armrl.load_arm("two_link").path == data_path("urdf", "two_link.urdf")
     assert armrl.load_arm("three_link.urdf").n_joints == 3
     assert armrl.load_scene("three_link").arm.n_joints == 3
     assert armrl.load_scene("paper", urdf="three_link").arm.n_joints == 3
     with pytest.raises(
-        armrl.URDFError, match=r"no packaged arm .*\(three_link, two_link, two_link_vertical\)"
+        armrl.URDFError, match=r"no packaged arm .*\(five_link, four_link, three_link, two_link, "
     ):
-        armrl.load_arm("four_link")
+        armrl.load_arm("six_link")
     with pytest.raises(
-        armrl.SceneError, match=r"no packaged scene .*\(paper, three_link, vertical\)"
+        armrl.SceneError,
+        match=r"no packaged scene .*\(five_link, four_link, paper, three_link, vertical\)",
     ):
         armrl.load_scene("nowhere")
     (tmp_path / "two_link").mkdir()  # a file or folder of that name wins over the package

@@ -1,12 +1,20 @@
-"""Measure how demanding a two-link scene is (the numbers quoted in docs/scene.md).
+"""Measure how demanding a scene is (the numbers quoted in docs/scene.md).
 
-Usage: python tools/design_scene.py [SCENE.toml] [--starts N]
+Usage: python tools/design_scene.py [SCENE.toml] [--starts N] [--path-starts N]
+       [--path-samples N] [--dynamics] [--sigma NM] [--torque-trials N]
 
-For random collision-free starts it reports the share from which the straight
-joint-space path to each inverse-kinematics solution of the destination collides
-(and to both), whether both solutions are collision-free, and how many control
-steps a planner-guided PD controller needs (a shortest collision-free grid path
-in joint space, followed with position commands of at most 0.4 rad per step).
+It first prints the arm's reach, the destination's distance from the base and the
+obstacles.  For a two-link arm it then reports, for random collision-free starts, the
+share from which the straight joint-space path to each inverse-kinematics solution of
+the destination collides (and to both), whether both solutions are collision-free, and
+how many control steps a planner-guided PD controller needs (a shortest collision-free
+grid path in joint space, followed with position commands of at most 0.4 rad per step).
+For more links, whose solutions form families, it reports the families within the
+limits (the grid of :func:`armrl.tools.scenemake.solution_set`) and the share of each
+that is collision-free, and for ``--path-starts`` of the starts the straight paths to 60
+sampled collision-free goal configurations.  ``--dynamics`` adds the inverse mass
+matrix, the time step that Eq. 7 allows, and how trials under random torques
+``N(0, sigma)`` (each joint, each control step) end.
 """
 
 from __future__ import annotations
@@ -18,7 +26,9 @@ import numpy as np
 
 from armrl.model.scene import load_scene
 from armrl.sim import BatchSim, sample_starts
+from armrl.sim.events import EVENT_NAMES, JOINT_LIMIT
 from armrl.tools.report import ik_solutions
+from armrl.tools.scenemake import Chain, solution_set
 
 
 def straight_path_collides(sim, q0: np.ndarray, q1: np.ndarray, samples: int = 60) -> np.ndarray:
@@ -95,19 +105,157 @@ def sampled_goal_configurations(sim, rng, samples: int = 400_000, within: float 
     return q[~sim.in_collision(q)]
 
 
-def n_link_report(sim, rng, starts: np.ndarray, per_start: int = 60) -> None:
-    """Blocked straight paths from each start to ``per_start`` sampled goal configurations."""
+def n_link_report(
+    sim, rng, starts: np.ndarray, per_start: int = 60, samples: int = 40
+) -> tuple[float, float]:
+    """Blocked straight paths from each start to ``per_start`` sampled goal configurations
+    (``samples`` points a path); returns the share of starts whose paths all collide and
+    the mean share of colliding paths."""
     goals = sampled_goal_configurations(sim, rng)
     all_blocked, share = [], []
     for q0 in starts:
         chosen = goals[rng.choice(len(goals), per_start)]
-        hit = np.array([straight_path_collides(sim, q0[None], g, 40)[0] for g in chosen])
+        hit = np.array([straight_path_collides(sim, q0[None], g, samples)[0] for g in chosen])
         all_blocked.append(hit.all())
         share.append(hit.mean())
     print(
         f"{len(goals)} collision-free goal configurations sampled; from "
         f"{np.mean(all_blocked):.1%} of {len(starts)} starts the straight paths to all "
-        f"{per_start} sampled ones collide; {np.mean(share):.1%} of such paths collide"
+        f"{per_start} sampled ones collide; {np.mean(share):.1%} of such paths collide "
+        f"({samples} points a path)"
+    )
+    return float(np.mean(all_blocked)), float(np.mean(share))
+
+
+def describe_scene(scene) -> None:
+    """The arm's reach, the destination and the obstacles, measured from the first joint."""
+    arm, base = scene.arm, scene.arm.base_xy
+    inner, outer = arm.reach()
+    goal = np.asarray(scene.goal)
+    r = float(np.linalg.norm(goal - base))
+    print(
+        f"{arm.n_joints} joints, limits {np.round(arm.upper, 3).tolist()} rad; reach "
+        f"{inner:.3f} to {outer:.3f} m; destination {goal.tolist()} at {r:.3f} m "
+        f"({(r - inner) / (outer - inner):.2f} of the annulus), tolerance "
+        f"{scene.config.goal.tolerance} m"
+    )
+    for o in scene.obstacles:
+        c = np.asarray(o.center)
+        shape = f"radius {o.radius}" if o.kind == "circle" else f"size {list(o.size)}"
+        print(
+            f"  obstacle {o.name}: {o.kind} at {c.tolist()}, {shape}, centre "
+            f"{np.linalg.norm(c - base):.3f} m from the base, "
+            f"{np.linalg.norm(c - goal):.3f} m from the destination"
+        )
+
+
+def families(q: np.ndarray, radius: float) -> np.ndarray:
+    """Connected components of the points ``q`` ``(K, n)`` joined within ``radius``."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(q).query_pairs(radius, output_type="ndarray").reshape(-1, 2)
+    ones = np.ones(len(pairs))
+    adj = coo_matrix((ones, (pairs[:, 0], pairs[:, 1])), shape=(len(q), len(q)))
+    return connected_components(adj, directed=False)[1]
+
+
+def solution_families(sim, cells: int = 100_000, keep: int = 20_000) -> None:
+    """The destination's solution families within the limits (the exact grid of
+    :func:`armrl.tools.scenemake.solution_set`), the share of each that is
+    collision-free, and into how many families the collision-free ones fall when grid
+    points within a radius are joined.  The last count holds only at a radius where all
+    solutions joined so give the grid's own count: on a coarse grid (five links: 46
+    points per free angle) no radius joins the grid's two sheets, which meet only where
+    the two longest links align, and the counts are too high."""
+    chain = Chain.from_arm(sim.arm, 1.0, 1.0)
+    q, label = solution_set(chain, np.asarray(sim.scene.goal, float), cells)
+    q, label = q[label >= 0], label[label >= 0]
+    sizes = np.bincount(label)
+    big = [b for b in np.argsort(-sizes) if sizes[b] >= 0.01 * sizes.sum()]
+    free = ~sim.in_collision(q)
+    parts = [f"{sizes[b]} ({free[label == b].mean():.1%} free)" for b in big]
+    print(
+        f"{len(q)} grid solutions within the limits in {len(big)} families of at least 1 %: "
+        + ", ".join(parts)
+    )
+    sub = np.random.default_rng(0).permutation(len(q))[: 4 * keep]
+    for radius in (0.2, 0.3, 0.4, 0.5):
+        pick = sub[free[sub]][:keep]
+        lab = families(q[pick], radius)
+        s = np.bincount(lab)
+        s = np.sort(s[s >= 0.01 * len(pick)])[::-1]
+        whole = families(q[sub[:keep]], radius)
+        w = np.bincount(whole)
+        print(
+            f"  joined within {radius} rad ({keep} points each): all solutions "
+            f"{int((w >= 0.01 * keep).sum())} families, the collision-free ones "
+            f"{len(s)} families of at least 1 % ({', '.join(str(x) for x in s)})"
+        )
+
+
+def dynamics_report(scene, sigma: float, trials: int, configurations: int = 400) -> None:
+    """The inverse mass matrix over random configurations (and the stretched arm), the
+    semi-implicit Euler bounds on dt for Eq. 7's gains, and how ``trials`` trials under
+    random torques ``N(0, sigma)`` from random collision-free starts end."""
+    import pinocchio as pin
+
+    arm, rng = scene.arm, np.random.default_rng(1)
+    data = arm.model.createData()
+    qs = np.vstack(
+        [np.zeros(arm.n_joints), rng.uniform(arm.lower, arm.upper, (configurations, arm.n_joints))]
+    )
+    diag, eig = [], []
+    for x in qs:
+        m = pin.crba(arm.model, data, x)
+        inv = np.linalg.inv(np.triu(m) + np.triu(m, 1).T)
+        diag.append(np.diag(inv))
+        eig.append(np.linalg.eigvalsh(inv)[[0, -1]])
+    diag, eig = np.array(diag), np.array(eig)
+    k1, k2, dt = scene.config.pd.k1, scene.config.pd.k2, scene.config.sim.dt
+    mu_max, mu_min = eig[:, 1].max(), eig[:, 0].min()
+    w2, c = k1 * mu_max, k2 * mu_max
+    damped = (np.sqrt(c * c + 4 * w2) - c) / w2
+    print(
+        f"M^-1 diagonal, mean of {len(qs)} configurations: {np.round(diag.mean(0), 1).tolist()} "
+        f"1/(kg m^2); eigenvalues {mu_min:.3f} to {mu_max:.1f} (largest at the stretched arm: "
+        f"{bool(np.argmax(eig[:, 1]) == 0)}); Eq. 7 (k1 {k1}, k2 {k2}) stable for dt < "
+        f"{damped:.5f} s (undamped {2 / np.sqrt(w2):.5f} s), the scene's dt {dt}"
+    )
+    hold = BatchSim(scene, batch=1, mode="position")
+    stretched = np.zeros((64, arm.n_joints))
+    stretched[:, 0] = np.linspace(arm.lower[0] + 0.1, arm.upper[0] - 0.1, 64)
+    q0 = stretched[np.flatnonzero(~hold.in_collision(stretched))[0]]  # clear of obstacles
+    hold.set_state(np.arange(1), q0[None], np.full((1, arm.n_joints), 0.1))
+    fastest, events = 0.0, set()
+    for _ in range(20):
+        events.add(int(hold.step(np.zeros((1, arm.n_joints))).event[0]))
+        fastest = max(fastest, float(np.abs(hold.dq).max()))
+    print(
+        f"Eq. 7 holding the stretched arm (joint 1 at {q0[0]:.3f} rad, 0.1 rad/s on every "
+        f"joint, zero commands, 20 control steps): fastest joint {fastest:.3f} rad/s, at the "
+        f"end {float(np.abs(hold.dq).max()):.3f} rad/s, events {sorted(events)}"
+    )
+    sim = BatchSim(scene, batch=trials, mode="torque")
+    sim.set_state(np.arange(trials), sample_starts(sim, np.random.default_rng(2), trials))
+    event = np.zeros(trials, dtype=int)
+    joint = np.full(trials, -1)
+    steps = np.zeros(trials, dtype=int)
+    for t in range(scene.config.sim.max_steps):
+        out = sim.step(rng.normal(0.0, sigma, (trials, arm.n_joints)))
+        new = (event == 0) & (out.event != 0)
+        event[new], joint[new], steps[new] = out.event[new], out.hit_joint[new], t + 1
+        if (event != 0).all():
+            break
+    counts = {EVENT_NAMES[e]: int((event == e).sum()) for e in np.unique(event) if e}
+    limit = event == JOINT_LIMIT
+    per_joint = [int((limit & (joint == j)).sum()) for j in range(arm.n_joints)]
+    print(
+        f"random torques N(0, {sigma} Nm), {trials} trials of at most "
+        f"{scene.config.sim.max_steps} steps: {counts}; at the limit of joint 1..n: "
+        f"{per_joint}; mean steps to a joint limit "
+        f"{steps[limit].mean() if limit.any() else float('nan'):.1f}"
     )
 
 
@@ -115,13 +263,22 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("scene", nargs="?")
     ap.add_argument("--starts", type=int, default=2000)
+    ap.add_argument("--path-starts", type=int, default=300, help="starts for n > 2 links")
+    ap.add_argument("--path-samples", type=int, default=40, help="points a path, n > 2")
+    ap.add_argument("--dynamics", action="store_true", help="M^-1, dt bound, random torques")
+    ap.add_argument("--sigma", type=float, default=0.5, help="random torque (Nm)")
+    ap.add_argument("--torque-trials", type=int, default=300)
     args = ap.parse_args()
     scene = load_scene(args.scene)
     sim = BatchSim(scene, batch=1)
     rng = np.random.default_rng(0)
     starts = sample_starts(sim, rng, args.starts)
+    describe_scene(scene)
+    if args.dynamics:
+        dynamics_report(scene, args.sigma, args.torque_trials)
     if scene.arm.n_joints != 2:
-        n_link_report(sim, rng, starts[:300])
+        solution_families(sim)
+        n_link_report(sim, rng, starts[: args.path_starts], samples=args.path_samples)
         return
     ik = ik_solutions(scene)
     print(
