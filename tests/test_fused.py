@@ -16,6 +16,8 @@ coal and Pinocchio.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -79,6 +81,23 @@ def test_fused_training_on_three_links(three_link_scene, monkeypatch, name):
     with monkeypatch.context() as m:
         python_loop(m)
         reference = trained(three_link_scene, name, cycles=1, trials=25)
+    assert_same(fused, reference)
+
+
+@pytest.mark.parametrize("name", ["ahc-pos", "q-tor"])
+@pytest.mark.parametrize("groups", [("joints:2", "pairs:1"), ("tip:4",)])
+def test_fused_training_with_tiling_groups_and_tip_inputs(
+    three_link_scene, monkeypatch, name, groups
+):
+    """Mixed-order tilings and the tip inputs (CMACConfig.groups) train bit for bit alike in
+    the compiled loop and the reference loop."""
+    agent = preset(name).agent
+    agent = dataclasses.replace(agent, cmac=dataclasses.replace(agent.cmac, groups=groups))
+    fused = trained(three_link_scene, name, cycles=1, trials=25, agent=agent)
+    assert fused.agent.tip_inputs == ("tip:4" in groups)
+    with monkeypatch.context() as m:
+        python_loop(m)
+        reference = trained(three_link_scene, name, cycles=1, trials=25, agent=agent)
     assert_same(fused, reference)
 
 

@@ -82,6 +82,7 @@ class Learner:
         self.n = len(lower)
         self.batch = len(seeds)
         self.coder = TileCoder.for_arm(lower, upper, config.cmac, self.continuous)
+        self.tip_inputs = self.coder.tip_inputs
         self.rng = seed_streams(np.asarray(seeds))
         self.idx = np.zeros((self.batch, self.coder.tilings), dtype=np.int64)
         self.idx_next = np.zeros_like(self.idx)

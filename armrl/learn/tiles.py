@@ -40,7 +40,7 @@ from armrl.errors import ConfigError
 from armrl.jit import kernel
 
 # The subsets of an arm's state ``[theta_1, dtheta_1, ...]`` a group of tilings may cover.
-SUBSETS = ("singles", "pairs", "triples", "joints", "angles", "velocities")
+SUBSETS = ("singles", "pairs", "triples", "joints", "angles", "velocities", "tip")
 
 
 @dataclass(frozen=True)
@@ -64,8 +64,16 @@ class CMACConfig:
         doc="tilings over subsets of the state besides the `tilings` over all of it "
         "(mixed orders, Sutton 1996), each 'SUBSET:COUNT', COUNT tilings per subset; SUBSET is "
         "singles, pairs or triples (every subset of that many variables), joints (each "
-        "joint's angle and velocity), angles or velocities (all of them); "
+        "joint's angle and velocity), angles or velocities (all of them), or tip: the "
+        "vector from the destination to the tip, two inputs the paper does not use; "
         "e.g. ['triples:3', 'pairs:2', 'singles:3']",
+    )
+
+    tip_tiles: int = field(
+        8, ge=1, le=64, doc="cells per tip-to-destination dimension (group 'tip')"
+    )
+    tip_range: float = field(
+        1.0, gt=0.0, doc="tip-to-destination offsets covered: +-tip_range (m) (group 'tip')"
     )
 
     def __post_init__(self) -> None:
@@ -94,13 +102,16 @@ def parse_groups(groups: tuple[str, ...]) -> list[tuple[str, int]]:
 
 
 def subsets(name: str, n: int) -> list[tuple[int, ...]]:
-    """The dimensions of the state ``[theta_1, dtheta_1, ...]`` of an ``n``-joint arm that
-    each tiling of the group ``name`` (one of :data:`SUBSETS`) covers."""
+    """The dimensions of the inputs ``[theta_1, dtheta_1, ..., theta_n, dtheta_n, ex, ey]``
+    of an ``n``-joint arm that each tiling of the group ``name`` (one of :data:`SUBSETS`)
+    covers; ``(ex, ey)``, the tip's offset from the destination, only for ``tip``."""
     d = 2 * n
     if name in ("singles", "pairs", "triples"):
         return list(combinations(range(d), SUBSETS.index(name) + 1))
     if name == "joints":
         return [(2 * j, 2 * j + 1) for j in range(n)]
+    if name == "tip":
+        return [(d, d + 1)]
     return [tuple(range(0 if name == "angles" else 1, d, 2))]
 
 
@@ -138,6 +149,8 @@ class TileCoder:
     groups
         Further tilings over subsets of the dimensions: ``[(dims, count), ...]``, ``count``
         tilings over the dimensions ``dims`` each (default none).
+    full
+        The first ``full`` dimensions are those the ``tilings`` cover (default all ``d``).
 
     Attributes
     ----------
@@ -161,6 +174,7 @@ class TileCoder:
         max_cells: int | None = None,
         periodic: np.ndarray | None = None,
         groups: list[tuple[tuple[int, ...], int]] | None = None,
+        full: int | None = None,
     ) -> None:
         self.lower = np.asarray(lower, dtype=np.float64)
         self.upper = np.asarray(upper, dtype=np.float64)
@@ -175,7 +189,9 @@ class TileCoder:
         )
         self.inv_width = self.tiles / (self.upper - self.lower)
         dims, offsets = [], []
-        for subset, count in [(tuple(range(self.dim)), int(tilings)), *(groups or [])]:
+        self.full = self.dim if full is None else int(full)
+        everything = tuple(range(self.full))
+        for subset, count in [(everything, int(tilings)), *(groups or [])]:
             disp = 2 * np.arange(len(subset)) + 1  # 1, 3, 5, ... over the covered dimensions
             for t in range(count):
                 dims.append(np.isin(np.arange(self.dim), subset))
@@ -211,7 +227,9 @@ class TileCoder:
     ) -> TileCoder:
         """The coder of an arm's state ``[theta_1, dtheta_1, ...]`` from its joint limits;
         the angles of the joints ``continuous`` ``(n,)`` (without limits) are periodic, and
-        ``config.groups`` adds tilings over subsets of the state."""
+        ``config.groups`` adds tilings over subsets of the state.  With a ``tip`` group the
+        inputs end with the tip's offset from the destination ``(ex, ey)``, covered by that
+        group only."""
         n = len(lower)
         wrap = np.zeros(n, dtype=bool) if continuous is None else np.asarray(continuous, bool)
         v = config.velocity_range
@@ -219,12 +237,19 @@ class TileCoder:
         hi = np.stack([upper, np.full(n, v)], axis=1).ravel()
         tiles = np.tile([config.angle_tiles, config.velocity_tiles], n)
         periodic = np.stack([wrap, np.zeros(n, dtype=bool)], axis=1).ravel()
-        groups = [
-            (dims, count)
-            for name, count in parse_groups(config.groups)
-            for dims in subsets(name, n)
-        ]
-        return cls(lo, hi, tiles, config.tilings, config.max_cells, periodic, groups)
+        parsed = parse_groups(config.groups)
+        if any(name == "tip" for name, _ in parsed):
+            r = config.tip_range
+            lo, hi = np.append(lo, [-r, -r]), np.append(hi, [r, r])
+            tiles = np.append(tiles, [config.tip_tiles] * 2)
+            periodic = np.append(periodic, [False, False])
+        groups = [(dims, count) for name, count in parsed for dims in subsets(name, n)]
+        return cls(lo, hi, tiles, config.tilings, config.max_cells, periodic, groups, 2 * n)
+
+    @property
+    def tip_inputs(self) -> bool:
+        """Whether the inputs end with the tip's offset from the destination (group ``tip``)."""
+        return self.full < self.dim
 
     def indices(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Active cell of every tiling for a batch of states.

@@ -53,7 +53,7 @@ from armrl.sim.events import (
     StepResult,
 )
 from armrl.sim.planar import PlanarStepper
-from armrl.sim.step import SimArrays
+from armrl.sim.step import SimArrays, goal_offsets
 
 BACKENDS = ("numba", "pinocchio")
 
@@ -170,9 +170,18 @@ class BatchSim:
         self.dq[lanes] = 0.0 if dq is None else dq
         self.steps[lanes] = 0
 
-    def observation(self) -> np.ndarray:
-        """The paper's state ``x = [theta_1, dtheta_1, theta_2, dtheta_2, ...]``, ``(B, 2n)``."""
-        return np.stack([self.q, self.dq], axis=2).reshape(self.batch, 2 * self.n)
+    def observation(self, tip: bool = False) -> np.ndarray:
+        """The paper's state ``x = [theta_1, dtheta_1, theta_2, dtheta_2, ...]``, ``(B, 2n)``;
+        with ``tip``, followed by the tip's offset from the destination, ``(B, 2n + 2)``."""
+        x = np.stack([self.q, self.dq], axis=2).reshape(self.batch, 2 * self.n)
+        if not tip:
+            return x
+        if self.stepper is None:
+            offset = self.end_effector() - self.scene.goal
+        else:
+            offset = np.empty((self.batch, 2))
+            goal_offsets(self.q, self.stepper.arrays, np.empty((self.n, 5)), offset)
+        return np.concatenate([x, offset], axis=1)
 
     def arrays(self) -> SimArrays:
         """The state and the compiled backend's arrays as the kernels take them

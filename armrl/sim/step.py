@@ -147,6 +147,22 @@ def check_actions(action, active):  # pragma: no cover
 
 
 @kernel(inline="always")
+def goal_offset(body, par, q, fr):  # pragma: no cover
+    """The tip's offset ``(ex, ey)`` from the destination in the configuration ``q`` ``(n,)``
+    (section 3's goal test reads its length); ``fr`` ``(n, 5)`` receives the frames."""
+    frames_lane(body, q, fr)
+    tx, ty = laws.tip_position(fr, par.tip_joint, par.tip_x, par.tip_y)
+    return tx - par.goal_x, ty - par.goal_y
+
+
+@kernel
+def goal_offsets(q, arrays, fr, out):  # pragma: no cover
+    """:func:`goal_offset` of every lane: ``out`` ``(B, 2)`` from ``q`` ``(B, n)``."""
+    for b in range(q.shape[0]):
+        out[b, 0], out[b, 1] = goal_offset(arrays.body, arrays.params, q[b], fr)
+
+
+@kernel(inline="always")
 def step_lanes(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cover
     """One control step of the lanes where ``active`` is true (every lane if it is None), in
     place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``; the other lanes are left alone.
@@ -225,10 +241,7 @@ def step_lanes(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cov
         steps[b] += 1
         reached = False
         if ev == NONE:
-            frames_lane(body, qb, fr)
-            tx, ty = laws.tip_position(fr, par.tip_joint, par.tip_x, par.tip_y)
-            ex = tx - par.goal_x
-            ey = ty - par.goal_y
+            ex, ey = goal_offset(body, par, qb, fr)
             reached = np.sqrt(ex * ex + ey * ey) <= par.tolerance
         ev, out.terminated[b], out.truncated[b] = laws.step_event(
             ev, reached, steps[b], par.max_steps

@@ -55,6 +55,7 @@ from armrl.sim.step import (
     StepOutputs,
     Workspace,
     check_actions,
+    goal_offset,
     step_lanes,
     step_outputs,
     workspace,
@@ -83,7 +84,7 @@ class LoopState(NamedTuple):
 class Scratch(NamedTuple):
     """What the kernels would otherwise allocate."""
 
-    x: np.ndarray  # (B, 2n): observations
+    x: np.ndarray  # (B, 2n) observations, or (B, 2n + 2) with the tip inputs
     action: np.ndarray  # (B, n): the simulator's actions
     ws: Workspace
     out: StepOutputs
@@ -128,11 +129,16 @@ def _to_go(active, left):  # pragma: no cover
 
 
 @kernel(inline="always")
-def _observe(q, dq, b, x):  # pragma: no cover
-    """``x[b] = [q_1, dq_1, q_2, dq_2, ...]``: :meth:`armrl.sim.batch.BatchSim.observation`."""
-    for j in range(q.shape[1]):
+def _observe(q, dq, b, x, sim, fr):  # pragma: no cover
+    """``x[b] = [q_1, dq_1, q_2, dq_2, ...]``, followed by the tip's offset from the
+    destination if ``x`` has room for it (``fr``: scratch frames):
+    :meth:`armrl.sim.batch.BatchSim.observation`."""
+    n = q.shape[1]
+    for j in range(n):
         x[b, 2 * j] = q[b, j]
         x[b, 2 * j + 1] = dq[b, j]
+    if x.shape[1] > 2 * n:
+        x[b, 2 * n], x[b, 2 * n + 1] = goal_offset(sim.step.body, sim.step.params, q[b], fr)
 
 
 @kernel(inline="always")
@@ -197,7 +203,7 @@ def _steps(
         while more:
             for b in range(first, last):
                 if running[b]:
-                    _observe(q, dq, b, x)
+                    _observe(q, dq, b, x, sim, ws.fr)
                     tile_lane(x, b, coder, lanes.idx)
                     act(lanes, b, greedy, action)
             check_actions(av, rv)
@@ -208,11 +214,11 @@ def _steps(
                     continue
                 done = terminated[b] or truncated[b]
                 if learn:
-                    _observe(q, dq, b, x)
+                    _observe(q, dq, b, x, sim, ws.fr)
                     tile_lane(x, b, coder, lanes.idx_next)
                     update(lanes, b, out.reward[b], terminated[b], done)
                 if _end_step(b, done, out, loop, q, dq, steps) and learn:
-                    _observe(q, dq, b, x)
+                    _observe(q, dq, b, x, sim, ws.fr)
                     tile_lane(x, b, coder, lanes.idx)
                     v_start[b] += value(lanes, lanes.idx, b)
                 left[b] -= 1
@@ -250,11 +256,11 @@ def q_steps(sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left): 
     )  # fmt: skip
 
 
-def _scratch(sim: BatchSim) -> Scratch:
-    """Fresh :class:`Scratch` for a batch."""
+def _scratch(sim: BatchSim, inputs: int) -> Scratch:
+    """Fresh :class:`Scratch` for a batch whose learners take ``inputs`` inputs."""
     b, n = sim.batch, sim.n
     return Scratch(
-        np.empty((b, 2 * n)),
+        np.empty((b, inputs)),
         np.zeros((b, n)),
         workspace(n),
         step_outputs(b),
@@ -325,7 +331,7 @@ def run_lanes(
     starts, pos = sampler.buffers()
     loop = LoopState(active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
     steps = ahc_steps if isinstance(agent, AHCAgent) else q_steps
-    args = (sim.arrays(), agent.coder.coding(), agent.lanes, loop, _scratch(sim))
+    args = (sim.arrays(), agent.coder.coding(), agent.lanes, loop, _scratch(sim, agent.coder.dim))
     chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
     left = np.full(sim.batch, chunk, dtype=np.int64)  # steps to the chunk's end, per lane
     while True:
@@ -335,7 +341,7 @@ def run_lanes(
             pending[lanes] = False
             sampler.reset(lanes)
             if learn:
-                v_start[lanes] += agent.value(sim.observation())[lanes]
+                v_start[lanes] += agent.value(sim.observation(agent.tip_inputs))[lanes]
         if to_go:  # lanes that waited for new starts
             continue
         finished = not active.any()  # else the chunk is over

@@ -92,11 +92,13 @@ def step_loop(
     learn = v_start is not None
     until = next_call(None, every)  # steps until the next call of on_step
     while active.any():
-        action = agent.act(sim.observation(), greedy=greedy, active=active)
+        action = agent.act(sim.observation(agent.tip_inputs), greedy=greedy, active=active)
         result = sim.step(action)
         done = result.terminated | result.truncated
         if learn:
-            agent.learn(sim.observation(), result.reward, result.terminated, done, active)
+            agent.learn(
+                sim.observation(agent.tip_inputs), result.reward, result.terminated, done, active
+            )
         tally(result.event, result.reward, active, done, trials, counts)
         stepped = active.copy() if on_transition is not None else active
         active &= trials < target
@@ -104,7 +106,7 @@ def step_loop(
         if restart.size:
             sampler.reset(restart)
             if learn:
-                v_start[restart] += agent.value(sim.observation())[restart]
+                v_start[restart] += agent.value(sim.observation(agent.tip_inputs))[restart]
         if on_transition is not None:
             on_transition(result, stepped)
         until -= 1

@@ -123,7 +123,7 @@ class Trainer:
         v_start = np.zeros(cfg.seeds)
         active = np.ones(cfg.seeds, dtype=bool)
         self.sampler.reset(lanes)
-        v_start += agent.value(sim.observation())
+        v_start += agent.value(sim.observation(agent.tip_inputs))
         run_lanes(sim, self.sampler, agent, active, trials, counts, cfg.trials, v_start,
                   on_step=on_step, every=every)  # fmt: skip
         self.cycle += 1
