@@ -42,6 +42,7 @@ import pytest
 
 from armrl.cli import main
 from armrl.errors import ConfigError
+from armrl.model.data import data_path
 from armrl.tools.sweep import load_sweep, parse_sweep, run_sweep, seed_results
 from armrl.train.presets import config_from_table
 from armrl.train.runs import train_run, write_config
@@ -312,6 +313,10 @@ def test_config_file_of_a_run(tmp_path):
 def test_config_file_of_overrides(tmp_path):
     """A hand-written file for ``armrl train --config``: its paths are its own."""
     (tmp_path / "base").mkdir()
+    paper = data_path("scenes", "paper.toml")  # a scene must exist: its arm picks the preset
+    urdf = str(data_path("urdf", "two_link.urdf"))
+    text = paper.read_text().replace('"../urdf/two_link.urdf"', repr(urdf).replace("'", '"'))
+    (tmp_path / "base" / "scene.toml").write_text(text)
     _write(tmp_path / "base", 'trials = 30\nscene = "scene.toml"\n[agent]\ngamma = 0.9\n', "c.toml")
     (tmp_path / "sweeps").mkdir()
     text = 'config = "../base/c.toml"\n[grid]\nexperiment = ["ahc-pos", "q-tor"]\n'
@@ -372,25 +377,36 @@ def test_address_needs_the_ray_backend(tmp_path, capsys):
 
 
 def test_failing_point_is_recorded(tmp_path, capsys):
+    """A point that fails while it trains (a step size so large that the actor's output
+    overflows) is recorded as failed, and the others run."""
     path = _write(
         tmp_path,
-        'seeds = 1\n[config]\ntrials = 10\ncycles = 1\n[grid]\nscene = ["", "missing.toml"]\n',
+        'seeds = 1\n[config]\ntrials = 10\ncycles = 1\n[grid]\n"agent.alpha" = [0.1, 1e300]\n',
     )
     out = tmp_path / "out"
     assert main(["sweep", str(path), "--out", str(out), "--workers", "2"]) == 1
     captured = capsys.readouterr()
     assert "1 point(s) failed: p001" in captured.err
-    assert "FAILED: SceneError" in captured.out
     with open(out / "sweep.csv", newline="") as fh:
         rows = {r["point"]: r for r in csv.DictReader(fh)}
     assert rows["p000"]["status"] == "done" and rows["p000"]["error"] == ""
     assert rows["p001"]["status"] == "failed"
-    assert "missing.toml: file not found" in rows["p001"]["error"]
+    assert rows["p001"]["error"] == "ValueError: action contains NaN or infinity"
     assert rows["p001"]["final_successes"] == ""
-    assert "SceneError" in (out / "p001" / "error.txt").read_text()
+    assert "action contains NaN" in (out / "p001" / "error.txt").read_text()
     assert (out / "p000" / "summary.json").is_file()
     summary = (out / "summary.md").read_text()
-    assert "Failed points" in summary and "p001 scene=missing.toml" in summary
+    assert "Failed points" in summary and "p001 agent.alpha=" in summary
+
+
+def test_a_missing_scene_is_refused_before_any_point_runs(tmp_path, capsys):
+    """The scene's arm picks the preset, so a missing scene stops the sweep at once."""
+    path = _write(
+        tmp_path, 'seeds = 1\n[config]\ntrials = 10\n[grid]\nscene = ["", "missing.toml"]\n'
+    )
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "missing.toml: file not found" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize(

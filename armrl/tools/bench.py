@@ -108,8 +108,6 @@ class _Replay:
     """An agent for :func:`~armrl.train.loop.step_loop` that does not learn: it plays
     pre-sampled actions ``(K, B, n)`` in turn, whatever it observes."""
 
-    tip_inputs = False  # it observes the paper's state
-
     def __init__(self, actions: np.ndarray) -> None:
         self.actions, self.k = actions, 0
 

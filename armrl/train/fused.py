@@ -60,7 +60,7 @@ from armrl.sim.step import (
     step_outputs,
     workspace,
 )
-from armrl.train.loop import SUCCESSES, next_call, tally_lane
+from armrl.train.loop import SUCCESSES, next_call, observe, tally_lane
 
 # between on_step calls this many control steps apart or more, the lanes run one after
 # the other (lane-major); closer calls (a live view's, step by step) run them in lockstep
@@ -341,7 +341,7 @@ def run_lanes(
             pending[lanes] = False
             sampler.reset(lanes)
             if learn:
-                v_start[lanes] += agent.value(sim.observation(agent.tip_inputs))[lanes]
+                v_start[lanes] += agent.value(observe(sim, agent))[lanes]
         if to_go:  # lanes that waited for new starts
             continue
         finished = not active.any()  # else the chunk is over

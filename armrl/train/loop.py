@@ -92,13 +92,11 @@ def step_loop(
     learn = v_start is not None
     until = next_call(None, every)  # steps until the next call of on_step
     while active.any():
-        action = agent.act(sim.observation(agent.tip_inputs), greedy=greedy, active=active)
+        action = agent.act(observe(sim, agent), greedy=greedy, active=active)
         result = sim.step(action)
         done = result.terminated | result.truncated
         if learn:
-            agent.learn(
-                sim.observation(agent.tip_inputs), result.reward, result.terminated, done, active
-            )
+            agent.learn(observe(sim, agent), result.reward, result.terminated, done, active)
         tally(result.event, result.reward, active, done, trials, counts)
         stepped = active.copy() if on_transition is not None else active
         active &= trials < target
@@ -106,12 +104,19 @@ def step_loop(
         if restart.size:
             sampler.reset(restart)
             if learn:
-                v_start[restart] += agent.value(sim.observation(agent.tip_inputs))[restart]
+                v_start[restart] += agent.value(observe(sim, agent))[restart]
         if on_transition is not None:
             on_transition(result, stepped)
         until -= 1
         if on_step is not None and (until == 0 or not active.any()):
             until = next_call(on_step(int(trials.sum()), int(counts[:, SUCCESSES].sum())), every)
+
+
+def observe(sim: BatchSim, agent) -> np.ndarray:
+    """What ``agent`` acts on: the paper's state ``(B, 2n)``, followed by the tip's offset
+    from the destination for an agent whose ``tip_inputs`` is true (a learner whose CMAC
+    has a ``tip`` group); agents without the attribute get the paper's state."""
+    return sim.observation(getattr(agent, "tip_inputs", False))
 
 
 def next_call(answer, every: int) -> int:

@@ -1,12 +1,15 @@
 """The four experiments of Table 1: their presets and the run configuration.
 
 :data:`TABLE1` holds the paper's values, :data:`DEVIATIONS` armrl's measured changes to
-them (the reasons are in docs/learning.md), and :class:`TrainConfig` a whole run.
+them (the reasons are in docs/learning.md), :data:`MULTI_LINK` armrl's own preset for
+arms of three or more links (chosen automatically, docs/learning.md "More links"), and
+:class:`TrainConfig` a whole run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 from armrl.config import SEED_MAX, field, from_table
@@ -14,6 +17,7 @@ from armrl.errors import ConfigError
 from armrl.learn.agents import CONFIGS, AgentConfig
 from armrl.learn.ahc import AHCConfig
 from armrl.learn.qlearning import Q_POS_ACTIONS, Q_TOR_ACTIONS
+from armrl.learn.tiles import CMACConfig
 
 EXPERIMENTS = ("ahc-pos", "ahc-tor", "q-pos", "q-tor")
 
@@ -34,6 +38,14 @@ DEVIATIONS = {
     # 2 Nm it succeeds in 86 % of trials in cycle 6 (mean of 4 seeds).
     "ahc-tor": {"sigma_start": 2.0},
 }
+# armrl's preset for arms of three or more links (``preset = "multi-link"``), measured on
+# scenes/three_link.toml over 100,000 trials, 4 seeds (docs/learning.md, "More links"):
+# with 8 tilings of the 6-D state the odd displacements 1, 3, ..., 11 repeat modulo 8 (so
+# dimensions 1 and 5 share their offsets); with 16 they do not, and with gamma 0.98 (trials
+# last about 30 steps rather than 10 to 15) AHC-TOR reaches 969 greedy successes of 1000
+# against 864 with the two-link preset.  The tilings are per arm, multi_link_tilings(n).
+MULTI_LINK = {"ahc": {"gamma": 0.98}, "q": {}}
+PRESETS = ("auto", "paper", "multi-link")
 CONTROL = {"ahc-pos": "position", "ahc-tor": "torque", "q-pos": "position", "q-tor": "torque"}
 
 
@@ -42,6 +54,13 @@ class TrainConfig:
     """A whole training run: experiment, budget, scene and learner."""
 
     experiment: str = field("ahc-pos", choices=EXPERIMENTS)
+    preset: str = field(
+        "auto",
+        choices=PRESETS,
+        doc="the paper's preset (paper) or armrl's for arms of three or more links "
+        "(multi-link: more tilings, and gamma 0.98 for AHC); auto picks by the arm's joints, "
+        "and the run records which",
+    )
     control: str = field("position", choices=("position", "torque"))
     cycles: int = field(10, ge=1, doc="training cycles")
     trials: int = field(5000, ge=1, doc="trials per cycle (the paper's 5000)")
@@ -68,6 +87,35 @@ class TrainConfig:
             )
 
 
+def multi_link_tilings(joints: int) -> int:
+    """Tilings of the multi-link preset: the fewest, a power of two, in which the odd
+    displacements ``1, 3, ..., 4n - 1`` of the ``2n`` state variables are all distinct
+    (8 for two joints, the paper's; 16 for three or four; 32 for five to eight)."""
+    tilings = 8
+    while tilings < 4 * joints:
+        tilings *= 2
+    return tilings
+
+
+@functools.lru_cache(maxsize=64)
+def arm_joints(scene: str = "", urdf: str = "", package_dirs: tuple[str, ...] = ()) -> int:
+    """Joints of the arm a run would load (the packaged paper scene's two by default)."""
+    if not scene and not urdf:
+        return 2
+    from armrl.model.scene import load_scene  # the arm's URDF, parsed only when asked
+
+    return load_scene(scene or None, urdf=urdf or None, package_dirs=package_dirs).arm.n_joints
+
+
+def resolve_preset(choice: str, table1: bool, scene: str, urdf: str, package_dirs=()) -> str:
+    """``choice`` with ``"auto"`` resolved: ``"multi-link"`` for an arm of three or more
+    joints (unless ``table1``: Table 1 exactly), else ``"paper"``."""
+    if choice != "auto":
+        return choice
+    many = not table1 and arm_joints(scene, urdf, tuple(package_dirs)) >= 3
+    return "multi-link" if many else "paper"
+
+
 def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
     """The configuration of one of the four experiments.
 
@@ -78,7 +126,9 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
     table1
         Use Table 1's values exactly, without armrl's measured :data:`DEVIATIONS`.
     overrides
-        Further :class:`TrainConfig` fields.
+        Further :class:`TrainConfig` fields.  ``preset`` (default ``"auto"``) chooses the
+        paper's preset or :data:`MULTI_LINK` (resolved by the arm of ``scene`` and
+        ``urdf``: :func:`resolve_preset`); the result records the one used.
 
     Raises
     ------
@@ -87,11 +137,23 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
     """
     if experiment not in EXPERIMENTS:
         raise ConfigError(f"experiment: must be one of {list(EXPERIMENTS)}, got {experiment!r}")
+    choice = overrides.pop("preset", "auto")
+    if choice not in PRESETS:
+        raise ConfigError(f"preset: must be one of {list(PRESETS)}, got {choice!r}")
+    scene, urdf = overrides.get("scene", ""), overrides.get("urdf", "")
+    choice = resolve_preset(choice, table1, scene, urdf, overrides.get("package_dirs", ()))
     values = dict(TABLE1[experiment])
     if not table1:
         values.update(DEVIATIONS.get(experiment, {}))
-    agent = CONFIGS[values["kind"]](**values)
-    base = TrainConfig(experiment=experiment, control=CONTROL[experiment], agent=agent)
+    cmac = None
+    if choice == "multi-link":
+        values.update(MULTI_LINK[values["kind"]])
+        joints = arm_joints(scene, urdf, tuple(overrides.get("package_dirs", ())))
+        cmac = CMACConfig(tilings=multi_link_tilings(joints))
+    agent = CONFIGS[values["kind"]](**values, **({"cmac": cmac} if cmac else {}))
+    base = TrainConfig(
+        experiment=experiment, preset=choice, control=CONTROL[experiment], agent=agent
+    )
     # through from_table, so that overrides are range-checked like a TOML file's keys
     return from_table(TrainConfig, dataclasses.asdict(dataclasses.replace(base, **overrides)))
 
@@ -99,7 +161,9 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
 def config_from_table(
     table: dict, experiment: str | None = None, table1: bool = False
 ) -> TrainConfig:
-    """A :class:`TrainConfig` from a TOML table, on top of the experiment's preset.
+    """A :class:`TrainConfig` from a TOML table, on top of the experiment's preset (the
+    paper's or :data:`MULTI_LINK`, as the table's ``preset`` says; ``auto`` resolved by the
+    arm of its ``scene`` and ``urdf``).
 
     Raises
     ------
@@ -109,7 +173,12 @@ def config_from_table(
         experiment) is named as such.
     """
     name = experiment or table.get("experiment", "ahc-pos")
-    base = dataclasses.asdict(preset(name, table1=table1))
+    where = {key: table[key] for key in ("scene", "urdf") if isinstance(table.get(key), str)}
+    dirs = table.get("package_dirs", ())
+    if isinstance(dirs, (list, tuple)) and all(isinstance(d, str) for d in dirs):
+        where["package_dirs"] = tuple(dirs)
+    choice = table.get("preset", "auto")
+    base = dataclasses.asdict(preset(name, table1=table1, preset=choice, **where))
     table = without_other_learner(table)
     agent = table.get("agent")
     if isinstance(agent, dict) and name in TABLE1:
@@ -125,7 +194,7 @@ def config_from_table(
                         f"{kind!r}, whose keys are {', '.join(sorted(own))}"
                     )
     merged = _merge(base, table)
-    merged["experiment"] = name
+    merged["experiment"], merged["preset"] = name, base["preset"]  # "auto" resolved
     return from_table(TrainConfig, merged)
 
 

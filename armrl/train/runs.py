@@ -83,6 +83,7 @@ def read_config(run: Path) -> TrainConfig:
         raise ConfigError(f"{path}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    table.setdefault("preset", "paper")  # every run before the multi-link preset used it
     try:
         return config_from_table(table)
     except ConfigError as exc:

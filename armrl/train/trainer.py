@@ -39,6 +39,7 @@ from armrl.train.loop import (
     STEPS,
     SUCCESSES,
     TIMEOUTS,
+    observe,
     step_loop,
 )
 from armrl.train.presets import TrainConfig
@@ -123,7 +124,7 @@ class Trainer:
         v_start = np.zeros(cfg.seeds)
         active = np.ones(cfg.seeds, dtype=bool)
         self.sampler.reset(lanes)
-        v_start += agent.value(sim.observation(agent.tip_inputs))
+        v_start += agent.value(observe(sim, agent))
         run_lanes(sim, self.sampler, agent, active, trials, counts, cfg.trials, v_start,
                   on_step=on_step, every=every)  # fmt: skip
         self.cycle += 1
