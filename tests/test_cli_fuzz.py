@@ -126,6 +126,16 @@ def _values(valid, invalid=()):
 
 
 FLAG = st.just(True)
+REPRODUCE = {  # the options armrl reproduce takes with and without --links
+    "--cycles": _values(*SMALL),
+    "--trials": _values(*SMALL),
+    "--seeds": _values(["1"], ["0", "x"]),
+    "--experiments": _values(["ahc-pos", "q-tor"], ["ahc-pos,nonsense", ""]),
+    "--budget": _values(["quick", "paper"], ["huge"]),
+    "--out": _path(OUTPUTS),
+    "--force": FLAG,
+}
+SIZE = ("--cycles", "--trials", "--seeds", "--experiments")  # always given: seconds of work
 COMMANDS = {
     "info": st.just(["info"]).flatmap(
         lambda head: _options(
@@ -192,18 +202,24 @@ COMMANDS = {
             ["train", "--resume", t[2], *t[1]] if t[0] == "--resume" else ["train", t[0], *t[1]]
         )
     ),
-    "reproduce": _options(
-        {
-            "--cycles": _values(*SMALL),
-            "--trials": _values(*SMALL),
-            "--seeds": _values(["1"], ["0", "x"]),
-            "--experiments": _values(["ahc-pos", "q-tor"], ["ahc-pos,nonsense", ""]),
-            "--budget": _values(["quick", "paper"], ["huge"]),
-            "--scene": _path(SCENES),
-            "--out": _path(OUTPUTS),
-            "--force": FLAG,
-        },
-        always=("--cycles", "--trials", "--seeds", "--experiments", "--out"),
+    "reproduce": st.one_of(
+        _options(
+            {
+                **REPRODUCE,
+                "--scene": _path(SCENES),
+                "--planner-starts": _values([], SMALL[0]),  # refused without --links
+            },
+            always=(*SIZE, "--out"),
+        ),
+        _options(  # --links: an arm or two, and a planner of few starts
+            {
+                **REPRODUCE,
+                "--links": _values(["2", "3"], ["7", "x", "3,3", "", "2,,3", "1"]),
+                "--planner-starts": _values(*SMALL),
+                "--scene": _path(SCENES),  # not with --links: a usage error
+            },
+            always=("--links", "--planner-starts", *SIZE, "--out"),
+        ),
     ).map(lambda rest: ["reproduce", *rest]),
     "evaluate": st.tuples(
         _path(RUNS),

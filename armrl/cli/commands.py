@@ -94,6 +94,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     out = check_output(args.out, "--out", folder=True)
     experiments = tuple(args.experiments.split(",")) if args.experiments else EXPERIMENTS
+    if args.links:
+        return _reproduce_links(args, out, experiments)
+    if args.planner_starts is not None:
+        raise ConfigError("--planner-starts: applies with --links only")
     result = reproduce(
         out,
         budget=args.budget,
@@ -107,6 +111,28 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         force=args.force,
     )
     print((out / "table2.md").read_text())
+    print(f"wall time {result['wall_seconds']:.1f} s")
+    return 0
+
+
+def _reproduce_links(args: argparse.Namespace, out: Path, experiments: tuple[str, ...]) -> int:
+    """``armrl reproduce --links``: a reproduction per arm (:mod:`armrl.tools.links`)."""
+    from armrl.tools.links import reproduce_links
+
+    result = reproduce_links(
+        out,
+        links=args.links,
+        budget=args.budget,
+        cycles=args.cycles,
+        seeds=args.seeds,
+        trials=args.trials,
+        experiments=experiments,
+        table1=args.table1,
+        package_dirs=tuple(args.package_dir or ()),
+        force=args.force,
+        **({} if args.planner_starts is None else {"planner_starts": args.planner_starts}),
+    )
+    print((out / "links.md").read_text())
     print(f"wall time {result['wall_seconds']:.1f} s")
     return 0
 

@@ -60,6 +60,28 @@ def number(
     return parse
 
 
+def integer_list(choices: tuple[int, ...]) -> Callable[[str], tuple[int, ...]]:
+    """An argparse type: comma-separated integers, each one of ``choices`` and each once
+    (``--links 2,3,4,5``)."""
+
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            values = tuple(int(part) for part in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected comma-separated integers, got {text!r}"
+            ) from None
+        allowed = ", ".join(map(str, choices))
+        if any(value not in choices for value in values):
+            raise argparse.ArgumentTypeError(f"each must be one of {allowed}, got {text}")
+        if len(set(values)) != len(values):
+            raise argparse.ArgumentTypeError(f"each of {allowed} at most once, got {text}")
+        return values
+
+    parse.__name__ = "integer list"
+    return parse
+
+
 POSITIVE = integer(1)
 SEED = integer(0, SEED_MAX)
 PORT = integer(1, 65535)

@@ -21,9 +21,11 @@ from armrl.cli.options import (
     DefaultsFormatter,
     directory,
     integer,
+    integer_list,
     number,
 )
 from armrl.model.urdfcheck import MAX_MASS, MAX_OFFSET
+from armrl.tools.links import ARMS, budget_help
 
 EXIT_STATUS = (
     "exit status: 0 when the work is done; 2 for bad input (a usage error, a bad "
@@ -119,14 +121,34 @@ def _reproduce(sub) -> None:
         "--budget",
         choices=("quick", "paper"),
         default="quick",
-        help="quick: 4 cycles; paper: each experiment until its best level (10 to 60 cycles)",
+        help="quick: 4 cycles; paper: each experiment until its best level (10 to 60 cycles); "
+        "with --links, per arm as --links says",
     )
     p.add_argument(
-        "--cycles", type=POSITIVE, help="exactly this many cycles (default: the budget's rule)"
+        "--cycles",
+        type=POSITIVE,
+        help="exactly this many cycles, on every arm of --links too (default: the budget's rule)",
     )
     p.add_argument("--seeds", type=POSITIVE, help="learners per experiment (default 4)")
     p.add_argument("--trials", type=POSITIVE, default=5000, help="trials per cycle")
-    p.add_argument("--scene", help=SCENE_HELP)
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scene", help=SCENE_HELP)
+    where.add_argument(
+        "--links",
+        type=integer_list(tuple(ARMS)),
+        metavar="N,N,...",
+        help="reproduce on these arms instead, by their number of links, each on its packaged "
+        "scene, into OUT/N-link, and compare them in OUT/links.md, links.csv and "
+        f"links_learning.png; cycles per experiment: {budget_help()} (default: without "
+        "--links, the paper's arm alone into OUT)",
+    )
+    p.add_argument(
+        "--planner-starts",
+        type=integer(1, 100_000),
+        metavar="S",
+        help="with --links: starts of the planner-guided reference of each arm, the first of "
+        "lane 0's greedy evaluation (default 1000)",
+    )
     _package_dir(p)
     p.add_argument(
         "--experiments",

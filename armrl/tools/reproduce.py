@@ -17,6 +17,8 @@ Outputs (in ``--out``): ``table2.md``, ``table2.csv``, ``fig2_trajectories.png``
 ``fig3_learning.png``, ``fig4_value_surface.png`` and ``value_surface_<exp>.npz``
 (two-link arms, AHC experiments), ``metrics.csv`` of all experiments, and each
 experiment's run directory under ``runs/`` (readable by ``armrl evaluate``).
+:mod:`armrl.tools.links` runs a reproduction per arm of two to five links
+(``armrl reproduce --links``).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 from armrl.errors import ConfigError
 from armrl.learn.agents import select_lanes
 from armrl.model.data import resolve
-from armrl.model.scene import load_scene
+from armrl.model.scene import Scene, load_scene
 from armrl.tools.report import (
     fig2_trajectories,
     fig3_learning,
@@ -40,10 +42,9 @@ from armrl.tools.report import (
     value_surface,
     write_table2,
 )
-from armrl.train.presets import EXPERIMENTS, preset
+from armrl.train.presets import EXPERIMENTS, TrainConfig, preset
 from armrl.train.runs import (
     RUN_FILE_NAMES,
-    clear_run,
     write_agents,
     write_config,
     write_metrics,
@@ -87,10 +88,66 @@ OUTPUTS = (
 )
 
 
-def prepare_out(out: Path, force: bool = False) -> None:
+OWN_FILES = frozenset({*OUTPUTS, *(f"{name}.tmp" for name in OUTPUTS)})
+
+
+def _plain_file(p: Path) -> bool:  # never follow a link out of the folder
+    return p.is_file() and not p.is_symlink()
+
+
+def _foreign_runs(runs: Path) -> list[str]:
+    """The entries of a reproduction's ``runs/`` that are not armrl's run directories."""
+    foreign = []
+    for run in runs.iterdir():
+        if run.name not in EXPERIMENTS or run.is_symlink() or not run.is_dir():
+            foreign.append(run.name)
+            continue
+        foreign += [
+            f"{run.name}/{p.name}"
+            for p in run.iterdir()
+            if not (p.name in RUN_FILE_NAMES and _plain_file(p))
+        ]
+    return foreign
+
+
+def _foreign_reproduction(out: Path) -> list[str]:
+    """The entries of ``out`` (paths below it) that are not a reproduction's."""
+    return _foreign(out, OWN_FILES, {"runs": _foreign_runs})
+
+
+def _foreign(out: Path, files: frozenset[str], folders: dict) -> list[str]:
+    """The entries of ``out`` that are neither plain files named in ``files`` nor folders
+    named in ``folders`` (each checked by its function, which lists its foreign entries)."""
+    foreign = []
+    for p in out.iterdir():
+        if p.name in folders and p.is_dir() and not p.is_symlink():
+            foreign += [f"{p.name}/{name}" for name in folders[p.name](p)]
+        elif not (p.name in files and _plain_file(p)):
+            foreign.append(p.name)
+    return foreign
+
+
+def _remove_contents(folder: Path) -> None:
+    """Delete everything in ``folder``: only after :func:`_foreign` found nothing foreign
+    (plain files and real folders of armrl's, no links)."""
+    for path in sorted(folder.iterdir()):
+        if path.is_dir() and not path.is_symlink():
+            _remove_contents(path)
+            path.rmdir()
+        else:
+            path.unlink()
+
+
+def prepare_out(
+    out: Path, force: bool = False, files: tuple[str, ...] = (), parts: tuple[str, ...] = ()
+) -> None:
     """Make ``out`` ready for a reproduction, as ``armrl train`` treats its ``--out``: a new
     or empty folder, or, with ``force``, one that holds only an earlier reproduction, which
     is deleted first.
+
+    With ``files`` or ``parts``, ``out`` is a reproduction of several parts instead
+    (:mod:`armrl.tools.links`): its own ``files`` (and their ``.tmp``) at the top, and
+    subfolders named in ``parts``, each a reproduction.
 
     Raises
     ------
@@ -100,26 +157,11 @@ def prepare_out(out: Path, force: bool = False) -> None:
     """
     if not out.is_dir() or not any(out.iterdir()):
         return
-    own = {*OUTPUTS, *(f"{name}.tmp" for name in OUTPUTS)}
-    runs = out / "runs"
-
-    def plain_file(p: Path) -> bool:  # never follow a link out of the folder
-        return p.is_file() and not p.is_symlink()
-
-    foreign = [p.name for p in out.iterdir() if p != runs and not (p.name in own and plain_file(p))]
-    if runs.exists() or runs.is_symlink():
-        if runs.is_symlink() or not runs.is_dir():
-            foreign.append("runs")
-        else:
-            for run in runs.iterdir():
-                if run.name not in EXPERIMENTS or run.is_symlink() or not run.is_dir():
-                    foreign.append(f"runs/{run.name}")
-                    continue
-                foreign += [
-                    f"runs/{run.name}/{p.name}"
-                    for p in run.iterdir()
-                    if not (p.name in RUN_FILE_NAMES and plain_file(p))
-                ]
+    if files or parts:
+        own = frozenset({*files, *(f"{name}.tmp" for name in files)})
+        foreign = _foreign(out, own, dict.fromkeys(parts, _foreign_reproduction))
+    else:
+        foreign = _foreign_reproduction(out)
     if foreign:
         raise ConfigError(
             f"{out}: holds files that are not a reproduction ({', '.join(sorted(foreign))}); "
@@ -129,13 +171,53 @@ def prepare_out(out: Path, force: bool = False) -> None:
         raise ConfigError(
             f"{out} already holds a reproduction; use --force to overwrite it, or another --out"
         )
-    if runs.is_dir():  # every entry checked above: only armrl's files, no links
-        for run in sorted(runs.iterdir()):
-            clear_run(run)
-            run.rmdir()
-        runs.rmdir()
-    for path in out.iterdir():
-        path.unlink()
+    _remove_contents(out)  # every entry checked above: only armrl's files, no links
+
+
+def configure(
+    budget: str = "quick",
+    cycles: int | None = None,
+    seeds: int | None = None,
+    trials: int = 5000,
+    scene_path: str | None = None,
+    package_dirs: tuple[str, ...] = (),
+    experiments: tuple[str, ...] = EXPERIMENTS,
+    greedy_trials: int = 1000,
+    table1: bool = False,
+) -> tuple[Budget, dict[str, TrainConfig], Scene]:
+    """The checks and the configurations of :func:`reproduce` (its parameters), before any
+    work: the budget rule it runs, each experiment's configuration and the scene.
+
+    Raises
+    ------
+    armrl.ConfigError
+        For an unknown experiment or budget, counts below 1 or a bad scene.
+    """
+    unknown = sorted(set(experiments) - set(EXPERIMENTS))
+    if unknown or not experiments:
+        raise ConfigError(f"experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}")
+    if budget not in BUDGETS:
+        raise ConfigError(f"budget: must be one of {list(BUDGETS)}, got {budget!r}")
+    for key, value in (("cycles", cycles), ("greedy_trials", greedy_trials)):
+        if value is not None and value < 1:
+            raise ConfigError(f"{key}: must be >= 1, got {value}")
+    rule = BUDGETS[budget]
+    if cycles is not None:
+        rule = Budget(min_cycles=cycles, max_cycles=cycles, patience=0, seeds=rule.seeds)
+    lanes = seeds or rule.seeds
+    configs = {
+        name: preset(
+            name,
+            table1=table1,
+            seeds=lanes,
+            trials=trials,
+            scene=str(resolve("scenes", scene_path).resolve()) if scene_path else "",
+            package_dirs=tuple(str(Path(folder).resolve()) for folder in package_dirs),
+        )
+        for name in experiments
+    }
+    scene = load_scene(scene_path, package_dirs=package_dirs)
+    return rule, configs, scene
 
 
 def reproduce(
@@ -193,30 +275,9 @@ def reproduce(
         For an unknown experiment or budget, counts below 1, a bad scene, or an ``out``
         that :func:`prepare_out` refuses; all before any training.
     """
-    unknown = sorted(set(experiments) - set(EXPERIMENTS))
-    if unknown or not experiments:
-        raise ConfigError(f"experiments: unknown {unknown}; choose from {list(EXPERIMENTS)}")
-    if budget not in BUDGETS:
-        raise ConfigError(f"budget: must be one of {list(BUDGETS)}, got {budget!r}")
-    for key, value in (("cycles", cycles), ("greedy_trials", greedy_trials)):
-        if value is not None and value < 1:
-            raise ConfigError(f"{key}: must be >= 1, got {value}")
-    rule = BUDGETS[budget]
-    if cycles is not None:
-        rule = Budget(min_cycles=cycles, max_cycles=cycles, patience=0, seeds=rule.seeds)
-    lanes = seeds or rule.seeds
-    configs = {
-        name: preset(
-            name,
-            table1=table1,
-            seeds=lanes,
-            trials=trials,
-            scene=str(resolve("scenes", scene_path).resolve()) if scene_path else "",
-            package_dirs=tuple(str(Path(folder).resolve()) for folder in package_dirs),
-        )
-        for name in experiments
-    }
-    scene = load_scene(scene_path, package_dirs=package_dirs)
+    rule, configs, scene = configure(
+        budget, cycles, seeds, trials, scene_path, package_dirs, experiments, greedy_trials, table1
+    )
     prepare_out(out, force)
     log(f"armrl reproduce: budget {budget} -> {out}")
     out.mkdir(parents=True, exist_ok=True)
