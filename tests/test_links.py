@@ -54,7 +54,7 @@ def test_budgets_per_arm_are_the_issues():
         2: ("paper", None, None),  # reproduce's own quick (4) and paper rules
         3: ("three_link", 2, 20),
         4: ("four_link", 2, 60),
-        5: ("five_link", 2, 60),
+        5: ("five_link", 2, 20),
     }
     for n in links.ARMS:
         path = links.scene_path(n)

@@ -140,3 +140,33 @@ def test_reproduce_out_is_treated_like_train_out(tmp_path, capsys):
         assert main(["reproduce", "--out", str(foreign), *extra, *TINY]) == 2
         assert "holds files that are not a reproduction (chapter1.tex)" in capsys.readouterr().err
     assert [p.name for p in foreign.iterdir()] == ["chapter1.tex"]
+
+
+def test_resume_keeps_the_runs_finished_with_the_same_configuration(tmp_path, capsys):
+    """--resume takes a run finished with the same configuration and budget (its agents
+    are not trained again and the tables come out the same), trains a run that another
+    budget left, and never a run of another configuration."""
+    out = tmp_path / "repro"
+    two = ["--experiments", "ahc-pos,q-tor", "--cycles", "1", "--trials", "20", "--seeds", "2"]
+    assert main(["reproduce", "--out", str(out), *two]) == 0
+    agents = {n: (out / "runs" / n / "agents.npz").read_bytes() for n in ("ahc-pos", "q-tor")}
+    table = (out / "table2.csv").read_bytes()
+    capsys.readouterr()
+    assert main(["reproduce", "--out", str(out), "--resume", *two]) == 0
+    log = capsys.readouterr().out
+    assert log.count("kept: 1 cycles already trained") == 2 and "cycle   1" not in log
+    assert (out / "table2.csv").read_bytes() == table  # the greedy evaluation is seeded
+    for name, data in agents.items():
+        assert (out / "runs" / name / "agents.npz").read_bytes() == data
+    # two cycles: neither run is finished under that budget, both are trained again
+    assert main(["reproduce", "--out", str(out), "--resume", *two[:2], "--cycles", "2",
+                 *two[4:]]) == 0  # fmt: skip
+    log = capsys.readouterr().out
+    assert "kept" not in log and log.count("cycle   2") == 2
+    # another configuration is never taken: Table 1's AHC-POS differs from the preset's
+    # (beta), its Q-TOR does not
+    assert main(["reproduce", "--out", str(out), "--resume", "--table1", *two[:2],
+                 "--cycles", "2", *two[4:]]) == 0  # fmt: skip
+    log = capsys.readouterr().out
+    assert "ahc-pos  kept" not in log and "ahc-pos  cycle   2" in log
+    assert "q-tor    kept: 2 cycles" in log

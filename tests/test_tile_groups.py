@@ -138,3 +138,21 @@ def test_tip_inputs_are_the_tips_offset_from_the_destination():
         obs = sim.observation(tip=True)
         np.testing.assert_array_equal(obs[:, :6], sim.observation())
         np.testing.assert_allclose(obs[:, 6:], sim.end_effector() - scene.goal, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["ahc-tor", "q-pos"])
+def test_fill_counts_the_weights_learning_moved(name):
+    """An untrained learner's tables are empty; training fills part of each hashed block,
+    and the summary of a run reports it."""
+    from armrl.train.presets import preset
+    from armrl.train.trainer import Trainer
+
+    trainer = Trainer(preset(name, scene="three_link", trials=60, seeds=2))
+    assert trainer.agent.fill().shape == (2, trainer.agent.coder.tilings)
+    assert (trainer.agent.fill() == 0).all()
+    trainer.run_cycle()
+    fill = trainer.agent.fill()
+    assert (fill > 0).all() and (fill < 0.5).all()
+    # every weight the last step's cells hold was moved if learning touched them
+    touched = trainer.agent.touched()
+    assert touched.sum() == round((fill * trainer.agent.coder.blocks).sum())

@@ -109,6 +109,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         experiments=experiments,
         table1=args.table1,
         force=args.force,
+        resume=args.resume,
     )
     print((out / "table2.md").read_text())
     print(f"wall time {result['wall_seconds']:.1f} s")
@@ -130,6 +131,7 @@ def _reproduce_links(args: argparse.Namespace, out: Path, experiments: tuple[str
         table1=args.table1,
         package_dirs=tuple(args.package_dir or ()),
         force=args.force,
+        resume=args.resume,
         **({} if args.planner_starts is None else {"planner_starts": args.planner_starts}),
     )
     print((out / "links.md").read_text())

@@ -118,6 +118,12 @@ def _reproduce(sub) -> None:
         help="overwrite an earlier reproduction in --out (one that holds only its files)",
     )
     p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep an earlier reproduction in --out and take the runs it finished with the "
+        "same configuration and budget; train the others",
+    )
+    p.add_argument(
         "--budget",
         choices=("quick", "paper"),
         default="quick",

@@ -211,6 +211,11 @@ class AHCAgent(Learner):
         t = self.coder.tilings
         return self.config.alpha / t, self.config.beta / t
 
+    def touched(self) -> np.ndarray:
+        """``(B, size)`` bool: the cells whose critic weight has moved from 0 (every update
+        moves the critic: Eq. 2)."""
+        return self.weights[:, 0] != 0
+
     def lane_values(self, obs: np.ndarray, lane: int) -> np.ndarray:
         """Lane ``lane``'s critic ``V(x)`` in many states ``obs`` ``(K, 2n)``: ``(K,)``
         (float64 sums of the tilings' weights)."""

@@ -147,6 +147,18 @@ class Learner:
         """The precision of :meth:`value`."""
         return np.dtype(np.float64)
 
+    def fill(self) -> np.ndarray:
+        """How full each tiling's block of weights is: ``(B, T)``, the share of its weights
+        that learning has moved (:meth:`touched`), to size hashed tables by what the task
+        visits (docs/learning.md)."""
+        touched = self.touched()
+        starts = np.append(self.coder.base, self.coder.size)
+        return np.add.reduceat(touched, starts[:-1], axis=1) / self.coder.blocks
+
+    def touched(self) -> np.ndarray:
+        """``(B, size)`` bool: the CMAC cells whose weights learning has moved."""
+        raise NotImplementedError
+
     @property
     def memory_bytes(self) -> int:
         """Bytes of one lane's learner: weight tables plus eligibility queue."""

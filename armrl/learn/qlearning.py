@@ -208,10 +208,8 @@ class QAgent(Learner):
         self.actions = np.asarray(config.actions, dtype=float)
         n, size, count, b = self.n, self.coder.size, len(self.actions), self.batch
         self.weights = np.empty((b, n, size, count), dtype=config.cmac.dtype)
-        lo, hi = config.q_init
         for lane, seed in enumerate(np.asarray(seeds)):
-            init = np.random.default_rng([int(seed), 1]).uniform(lo, hi, self.weights.shape[1:])
-            self.weights[lane] = init / self.coder.tilings
+            self.weights[lane] = self.initial_weights(int(seed))
         self.queue = TraceQueue(b, config.queue, self.coder.tilings, n, np.int64)
         self.lanes = QLanes(
             self.weights,
@@ -232,6 +230,23 @@ class QAgent(Learner):
             config.gamma,
             config.lam,
             self.weights.dtype.type(n),
+        )
+
+    def initial_weights(self, seed: int) -> np.ndarray:
+        """The weights ``(n, size, A)`` a lane of seed ``seed`` starts from: uniform in
+        ``q_init``, divided among the tilings."""
+        lo, hi = self.config.q_init
+        init = np.random.default_rng([seed, 1]).uniform(lo, hi, self.weights.shape[1:])
+        return (init / self.coder.tilings).astype(self.weights.dtype)
+
+    def touched(self) -> np.ndarray:
+        """``(B, size)`` bool: the cells where some joint's Q of some action has moved from
+        its initial value."""
+        return np.stack(
+            [
+                (self.weights[lane] != self.initial_weights(int(seed))).any(axis=(0, 2))
+                for lane, seed in enumerate(self.seeds)
+            ]
         )
 
     @property

@@ -67,7 +67,7 @@ ARMS = {
     2: LinkArm("paper", quick=None, paper=None),  # 4 cycles; 10 to 60, to its best level
     3: LinkArm("three_link", quick=2, paper=20),
     4: LinkArm("four_link", quick=2, paper=60),
-    5: LinkArm("five_link", quick=2, paper=60),
+    5: LinkArm("five_link", quick=2, paper=20),  # as few as shows it learns: docs/learning.md
 }
 PAPER_SCENE = "paper"  # run as reproduce's default scene, recorded as a plain reproduction's
 OUTPUTS = ("links.csv", "links.md", "links_learning.png")
@@ -95,6 +95,7 @@ COLUMNS = (
     "best_cycle",
     "trials_to_best",
     "memory_kib",
+    "table_fill",
 )
 
 
@@ -171,6 +172,7 @@ def arm_rows(links: int, result: dict, planner: dict, greedy_trials: int) -> lis
                 "best_cycle": row["best_cycle"],
                 "trials_to_best": row["trials_to_best"],
                 "memory_kib": float(row["memory_kib"]),
+                "table_fill": float(np.mean(result["results"][name]["fill"])),
             }
         )
     return rows
@@ -225,7 +227,7 @@ def links_markdown(arms: dict[int, dict], settings: dict) -> str:
         f"| links | experiment | training trials per seed | final successes / {trials} "
         f"(exploring) | greedy successes / {greedy}: mean (lowest-highest seed) "
         "| greedy steps / trial | planner steps / trial (reached) | greedy / planner steps "
-        "| trials per seed to best level | memory per agent |",
+        "| trials per seed to best level | memory per agent (tables filled) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for arm in arms.values():
@@ -237,11 +239,12 @@ def links_markdown(arms: dict[int, dict], settings: dict) -> str:
                 f"{r['greedy_successes_max']:.0f}) | {r['greedy_steps']:.2f} | "
                 f"{r['planner_steps']:.2f} ({r['planner_successes']}/{r['planner_starts']}) | "
                 f"{r['steps_ratio']:.2f} | {r['trials_to_best']:,} (best: cycle {r['best_cycle']} "
-                f"of {r['cycles']}) | {memory_text(r['memory_kib'])} |"
+                f"of {r['cycles']}) | {memory_text(r['memory_kib'])} "
+                f"({100 * r['table_fill']:.0f} %) |"
             )
     lines += [
         "",
-        "| links | scene | cycles per experiment | wall time of its reproduction | planner: "
+        "| links | scene | cycles per experiment | training wall time (its runs) | planner: "
         "starts, planned, reached, mean (median) steps | planner's time | planner settings |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -360,6 +363,7 @@ def reproduce_links(
     package_dirs: tuple[str, ...] = (),
     force: bool = False,
     log: Callable[[str], None] = print,
+    resume: bool = False,
     planner_starts: int = 1000,
     planner_options: dict | None = None,
 ) -> dict:
@@ -379,6 +383,9 @@ def reproduce_links(
         As :func:`armrl.tools.reproduce.reproduce`'s, for every arm.
     force
         Overwrite an earlier ``--links`` reproduction in ``out``.
+    resume
+        Keep an earlier one and take the runs it finished with the same configuration and
+        budget (:func:`armrl.tools.reproduce.finished_run`); train the others.
     log
         Receives reproduce's lines, each with its arm, and one per arm's planner.
     planner_starts, planner_options
@@ -423,7 +430,7 @@ def reproduce_links(
         except TypeError as exc:
             raise ConfigError(f"planner options: {exc}") from None
         scenes[n] = scene
-    prepare_out(out, force, files=OUTPUTS, parts=tuple(part(n) for n in ARMS))
+    prepare_out(out, force, files=OUTPUTS, parts=tuple(part(n) for n in ARMS), resume=resume)
     out.mkdir(parents=True, exist_ok=True)
     settings = {
         "budget": budget,
@@ -451,6 +458,7 @@ def reproduce_links(
             greedy_trials=greedy_trials,
             table1=table1,
             log=lambda line, n=n: log(f"[{n} links] {line}"),
+            resume=resume,
         )
         planner = reference(scenes[n], starts=planner_starts, seed=seed, lane=0, **options)
         summary = planner.summary()
@@ -462,7 +470,7 @@ def reproduce_links(
             "result": result,
             "planner": summary,
             "rows": arm_rows(n, result, summary, greedy_trials),
-            "wall_seconds": result["wall_seconds"],
+            "wall_seconds": sum(res["seconds"] for res in result["results"].values()),
             "rule": _rule_text(budget, ARMS[n], cycles),
         }
         rows = write_links(out, arms, settings)  # after each arm: the arms done so far

@@ -23,6 +23,7 @@ experiment's run directory under ``runs/`` (readable by ``armrl evaluate``).
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -45,6 +46,9 @@ from armrl.tools.report import (
 from armrl.train.presets import EXPERIMENTS, TrainConfig, preset
 from armrl.train.runs import (
     RUN_FILE_NAMES,
+    load_agents,
+    read_config,
+    read_metrics,
     write_agents,
     write_config,
     write_metrics,
@@ -139,7 +143,11 @@ def _remove_contents(folder: Path) -> None:
 
 
 def prepare_out(
-    out: Path, force: bool = False, files: tuple[str, ...] = (), parts: tuple[str, ...] = ()
+    out: Path,
+    force: bool = False,
+    files: tuple[str, ...] = (),
+    parts: tuple[str, ...] = (),
+    resume: bool = False,
 ) -> None:
     """Make ``out`` ready for a reproduction, as ``armrl train`` treats its ``--out``: a new
     or empty folder, or, with ``force``, one that holds only an earlier reproduction, which
@@ -147,7 +155,8 @@ def prepare_out(
 
     With ``files`` or ``parts``, ``out`` is a reproduction of several parts instead
     (:mod:`armrl.tools.links`): its own ``files`` (and their ``.tmp``) at the top, and
-    subfolders named in ``parts``, each a reproduction.
+    subfolders named in ``parts``, each a reproduction.  With ``resume``, an earlier
+    reproduction is kept, for :func:`reproduce` to take its finished runs.
 
     Raises
     ------
@@ -167,11 +176,38 @@ def prepare_out(
             f"{out}: holds files that are not a reproduction ({', '.join(sorted(foreign))}); "
             "name a new or empty folder"
         )
+    if resume:
+        return
     if not force:
         raise ConfigError(
-            f"{out} already holds a reproduction; use --force to overwrite it, or another --out"
+            f"{out} already holds a reproduction; use --force to overwrite it, --resume to "
+            "keep its finished runs, or another --out"
         )
     _remove_contents(out)  # every entry checked above: only armrl's files, no links
+
+
+def finished_run(run: Path, config: TrainConfig, rule: Budget) -> tuple | None:
+    """``(config, rows)`` of the run in ``run`` if it was finished with ``config`` (apart from
+    its cycles) under ``rule`` (as many cycles as the rule ran, by its own metrics), with
+    its agents, metrics and summary written; else None."""
+    names = ("config.toml", "metrics.csv", "agents.npz", "summary.json")
+    if not all(_plain_file(run / name) for name in names):
+        return None
+    try:
+        stored = read_config(run)
+        rows = read_metrics(run)
+    except (ConfigError, OSError, ValueError, KeyError):
+        return None
+    if replace(stored, cycles=config.cycles) != config:
+        return None
+    lanes = len({row["seed"] for row in rows})
+    means = [
+        float(np.mean([r["successes"] for r in rows if r["cycle"] == cycle]))
+        for cycle in range(1, stored.cycles + 1)
+    ]
+    complete = len(rows) == lanes * stored.cycles and lanes == config.seeds
+    done = all(not _done(means[:k], rule) for k in range(1, len(means))) and _done(means, rule)
+    return (stored, rows) if complete and done else None
 
 
 def configure(
@@ -233,6 +269,7 @@ def reproduce(
     table1: bool = False,
     force: bool = False,
     log: Callable[[str], None] = print,
+    resume: bool = False,
 ) -> dict:
     """Run the reproduction and write its tables and figures into ``out``.
 
@@ -263,6 +300,10 @@ def reproduce(
         Overwrite an earlier reproduction in ``out`` (:func:`prepare_out`).
     log
         Receives a line when it starts, one per cycle, and one at the end.
+    resume
+        Keep an earlier reproduction in ``out`` and take each experiment's run that it
+        finished with this very configuration and budget (:func:`finished_run`), instead of
+        training it again; the others are trained.  Tables and figures are written anew.
 
     Returns
     -------
@@ -278,16 +319,27 @@ def reproduce(
     rule, configs, scene = configure(
         budget, cycles, seeds, trials, scene_path, package_dirs, experiments, greedy_trials, table1
     )
-    prepare_out(out, force)
+    prepare_out(out, force and not resume, resume=resume)
     log(f"armrl reproduce: budget {budget} -> {out}")
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     results, trained = {}, {}
     for name, config in configs.items():
+        run_dir = out / "runs" / name
+        kept = finished_run(run_dir, config, rule) if resume else None
+        if kept is not None:
+            config, rows, agent = kept[0], kept[1], load_agents(run_dir, kept[0], scene)
+            log(f"{name:8s} kept: {config.cycles} cycles already trained in {run_dir}")
+            greedy = evaluate(scene, agent, config.control, greedy_trials, greedy=True)
+            seconds = json.loads((run_dir / "summary.json").read_text())["wall_seconds"]
+            results[name] = {"rows": rows, "greedy": greedy, "trials": trials,
+                             "memory": agent.memory_bytes, "fill": agent.fill(),
+                             "seconds": seconds}  # fmt: skip
+            trained[name] = (agent, config.control)
+            continue
         trainer = Trainer(config, scene=scene)
         if trainer.compiling():
             log(f"{name:8s} {COMPILE_NOTICE.format(kind=trainer.agent.kind.upper())}")
-        run_dir = out / "runs" / name
         run_dir.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         means: list[float] = []
@@ -303,13 +355,16 @@ def reproduce(
         write_config(run_dir, config)
         write_metrics(run_dir, trainer.rows)
         write_agents(run_dir, trainer)
-        write_summary(run_dir, trainer, time.perf_counter() - t0)
+        seconds = time.perf_counter() - t0
+        write_summary(run_dir, trainer, seconds)
         greedy = evaluate(scene, trainer.agent, config.control, greedy_trials, greedy=True)
         results[name] = {
             "rows": trainer.rows,
             "greedy": greedy,
             "trials": trials,
             "memory": trainer.agent.memory_bytes,
+            "fill": trainer.agent.fill(),
+            "seconds": seconds,
         }
         trained[name] = (trainer.agent, config.control)
     rows = table2_rows(results)

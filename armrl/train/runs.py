@@ -187,7 +187,7 @@ def write_summary(out: Path, trainer: Trainer, wall: float) -> dict:
 def _resolved(trainer: Trainer) -> dict:
     """What the configuration leaves to defaults, as the learners use it: the step sizes
     per CMAC weight (Table 1's divided by the tilings), the bounds on sigma (AHC), the
-    CMAC's layout and whether it is hashed."""
+    CMAC's layout, whether it is hashed and how full its tables are."""
     agent, cfg = trainer.agent, trainer.config.agent
     blocks = agent.coder.blocks
     alpha, beta = agent.step_sizes if cfg.kind == "ahc" else (None, agent.step_size)
@@ -195,6 +195,8 @@ def _resolved(trainer: Trainer) -> dict:
         "beta_per_weight": beta,
         "tilings": agent.coder.tilings,
         "hashed": bool(agent.coder.hashed),
+        # the share of the weights learning has moved, mean over tilings, per lane
+        "table_fill": [round(float(f), 4) for f in agent.fill().mean(axis=1)],
         "weights_per_tiling": (
             int(blocks[0]) if (blocks == blocks[0]).all() else [int(b) for b in blocks]
         ),
