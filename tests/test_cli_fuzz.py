@@ -134,6 +134,7 @@ REPRODUCE = {  # the options armrl reproduce takes with and without --links
     "--budget": _values(["quick", "paper"], ["huge"]),
     "--out": _path(OUTPUTS),
     "--force": FLAG,
+    "--resume": FLAG,
 }
 SIZE = ("--cycles", "--trials", "--seeds", "--experiments")  # always given: seconds of work
 COMMANDS = {
