@@ -68,7 +68,8 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    """``armrl evaluate``: saved agents with and without exploration."""
+    """``armrl evaluate``: saved agents with and without exploration (the mean over the
+    seeds, and the lowest and highest seed's successes)."""
     from armrl.train.runs import load_run
     from armrl.train.trainer import evaluate
 
@@ -77,8 +78,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for greedy in (False, True):
         res = evaluate(scene, agent, config.control, args.trials, greedy=greedy, seed=args.seed)
         label = "greedy     " if greedy else "exploring  "
+        succ = res["successes"]
         print(
-            f"{label} successes {res['successes'].mean():8.1f}/{args.trials}  "
+            f"{label} successes {succ.mean():8.1f}/{args.trials} "
+            f"(seeds {succ.min():.0f}-{succ.max():.0f})  "
             f"steps/trial {res['mean_steps'].mean():6.2f}  "
             f"collisions {res['collisions'].mean():7.1f}  "
             f"limits {res['joint_limits'].mean():7.1f}  "
