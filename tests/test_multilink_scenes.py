@@ -4,9 +4,10 @@ Each loads by path and by packaged name with its number of joints; its destinati
 reached by collision-free configurations within the limits (the exact solution grid of
 ``armrl.tools.scenemake.solution_set``, checked by Pinocchio's end effector); from a
 meaningful share of random collision-free starts the straight joint-space paths to
-sampled goal solutions all collide (measured by ``tools/design_scene.py``: 33.3 % of
-300 starts for four links, 35.3 % for five, against 35.3 % for three; the bounds here are
+sampled goal solutions all collide (measured by ``tools/design_scene.py``: 24.0 % of
+300 starts for four links, 23.0 % for five, against 35.3 % for three; the bounds here are
 loose); and Eq. 7 holds the stretched arm at the scene's time step without chattering.
+The scenes pose the paper's task: its destination and its two circles (as three_link).
 """
 
 from __future__ import annotations
@@ -36,7 +37,11 @@ def test_scene_loads_with_its_joints(name):
     assert scene.arm.n_joints == SCENES[name]
     assert load_scene(name).arm.n_joints == SCENES[name]
     assert scene.arm.reach()[1] == pytest.approx(1.0)
-    assert len(scene.obstacles) >= 3
+    three = load_scene("three_link")  # the paper's destination and its two circles
+    np.testing.assert_array_equal(scene.goal, load_scene("paper").goal)
+    assert [(o.name, tuple(o.center), o.radius) for o in scene.obstacles] == [
+        (o.name, tuple(o.center), o.radius) for o in three.obstacles
+    ]
 
 
 @pytest.mark.parametrize("name", sorted(SCENES))
@@ -65,8 +70,8 @@ def test_straight_paths_to_the_goal_often_collide(name):
         hit = sim.in_collision(path.reshape(-1, sim.n)).reshape(len(chosen), -1).any(axis=1)
         all_blocked.append(hit.all())
         share.append(hit.mean())
-    assert 0.15 <= np.mean(all_blocked) <= 0.7  # measured 33-35 % (60 goals, 300 starts)
-    assert np.mean(share) >= 0.5  # measured 75.7 % and 80.7 %
+    assert 0.1 <= np.mean(all_blocked) <= 0.6  # measured 23-24 % (60 goals, 300 starts)
+    assert np.mean(share) >= 0.2  # measured 38.5 % and 41.9 %
 
 
 @pytest.mark.parametrize("name", sorted(SCENES))
