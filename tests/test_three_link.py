@@ -2,11 +2,11 @@
 
 ``armrl train ahc-tor --scene scenes/three_link.toml`` must learn: the 6-D state
 goes through hashed CMACs (1 + 2n = 7 of them for AHC), the simulator and the
-collision checker handle three links, and the learner goes from about 2 % to
-about 65 % successes in 8 cycles of 10,000 trials with the unchanged two-link
-preset (sigma_start 2 Nm).  It needs that budget: for the first 20,000 to 30,000
-trials nearly every trial ends at a joint limit (mostly joint 3's) and successes
-barely grow; see docs/scene.md.
+collision checker handle three links, the multi-link preset is chosen for the arm
+(16 tilings, gamma 0.98: docs/learning.md), and the learner goes from about 2 % to
+over 80 % successes in 8 cycles of 10,000 trials, held against its untrained self
+from the same seeded starts.  It needs that budget: for the first 10,000 trials nearly
+every trial ends at a joint limit (mostly joint 3's) and successes barely grow.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ def test_three_link_scene_and_agents_have_the_n_link_shapes():
     assert ahc.weights.shape[1] == 1 + 2 * 3  # V, mu_j, sigma_j
     assert q.weights.shape[1] * q.weights.shape[3] == 11 * 3  # 11 actions per joint
     assert ahc.coder.dim == 6 and ahc.coder.hashed
+    assert ahc.coder.tilings == 16 and ahc.config.gamma == 0.98  # the multi-link preset
 
 
 CYCLES, TRIALS, EVAL_TRIALS = 8, 10_000, 500
@@ -66,36 +67,36 @@ def test_train_ahc_tor_learns_on_the_three_link_scene(tmp_path):
         )
 
     succ, steps, limits = column("successes"), column("mean_steps"), column("joint_limits")
-    # measured (seeds 0-3): successes 194-211 of 10,000 in cycle 1, 6006-6863 in cycle 8;
-    # joint-limit endings 9044-9068 -> 1867-2456; steps/trial 13.5-13.7 -> 30.8-34.7
+    # measured (seeds 0, 1): successes 183, 180 of 10,000 in cycle 1, 8112, 8365 in cycle 8;
+    # joint-limit endings 9099, 9095 -> 1402, 1128; steps/trial 13.5, 13.6 -> 34.7, 34.5
     assert (succ[0] < 0.05 * TRIALS).all(), succ
-    assert (succ[-1] > 0.4 * TRIALS).all(), succ
+    assert (succ[-1] > 0.6 * TRIALS).all(), succ
     assert (succ[-1] > 10 * succ[0]).all(), succ
     assert (limits[-1] < 0.5 * limits[0]).all(), limits
     assert (steps[-1] > 1.2 * steps[0]).all(), steps
 
     # the trained learners against the same learners untrained, from the same seeded starts
     config, scene, trained = load_run(out)
+    assert config.preset == "multi-link"  # chosen for the arm, and recorded
     untrained = Trainer(config, scene).agent
     res = {
         (name, greedy): evaluate(scene, agent, config.control, EVAL_TRIALS, greedy=greedy)
         for name, agent in (("untrained", untrained), ("trained", trained))
         for greedy in (False, True)
     }
-    # exploring: measured 12-21 successes per 1000 trials untrained, 618-719 trained
+    # exploring: measured 15, 6 successes of 500 trials untrained, 422, 420 trained
     explore_u, explore_t = res["untrained", False], res["trained", False]
     assert (explore_u["successes"] < 0.05 * EVAL_TRIALS).all(), explore_u
     assert (explore_t["successes"] > 0.4 * EVAL_TRIALS).all(), explore_t
     assert (explore_t["successes"] > 10 * np.maximum(explore_u["successes"], 1)).all()
-    # crashes (obstacles and joint limits): about 98 % of trials untrained, 28-37 % trained;
-    # collisions alone do not fall (60-79 -> 120-131 per 1000): untrained, the arm hits a
-    # joint limit before it gets near an obstacle
+    # crashes (obstacles and joint limits): 485, 494 of 500 untrained, 78, 78 trained
+    # (collisions alone 32, 28 -> 20, 21: untrained, the arm mostly hits a joint limit first)
     crashes = {k: r["collisions"] + r["joint_limits"] for k, r in res.items()}
     assert (crashes["trained", False] < 0.5 * crashes["untrained", False]).all(), crashes
-    # greedy (mu only): untrained mu = 0 holds still until the time-out; trained 73-81 %
+    # greedy (mu only): untrained mu = 0 holds still until the time-out; trained 467, 471
     greedy_u, greedy_t = res["untrained", True], res["trained", True]
     assert (greedy_u["successes"] == 0).all() and (greedy_u["timeouts"] == EVAL_TRIALS).all()
-    assert (greedy_t["successes"] > 0.5 * EVAL_TRIALS).all(), greedy_t
+    assert (greedy_t["successes"] > 0.8 * EVAL_TRIALS).all(), greedy_t
 
 
 def test_reproduce_and_evaluate_on_three_links(tmp_path, capsys):
