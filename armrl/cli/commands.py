@@ -91,53 +91,37 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    """``armrl reproduce``: Table 2 and Figures 2-4 (:mod:`armrl.tools.reproduce`)."""
-    from armrl.tools.reproduce import reproduce
+    """``armrl reproduce``: Table 2 and Figures 2-4 (:mod:`armrl.tools.reproduce`), or with
+    ``--links`` a reproduction per arm (:mod:`armrl.tools.links`)."""
     from armrl.train.presets import EXPERIMENTS
 
     out = check_output(args.out, "--out", folder=True)
     experiments = tuple(args.experiments.split(",")) if args.experiments else EXPERIMENTS
+    common = {
+        "budget": args.budget,
+        "cycles": args.cycles,
+        "seeds": args.seeds,
+        "trials": args.trials,
+        "package_dirs": tuple(args.package_dir or ()),
+        "experiments": experiments,
+        "table1": args.table1,
+        "force": args.force,
+        "resume": args.resume,
+    }
     if args.links:
-        return _reproduce_links(args, out, experiments)
-    if args.planner_starts is not None:
-        raise ConfigError("--planner-starts: applies with --links only")
-    result = reproduce(
-        out,
-        budget=args.budget,
-        cycles=args.cycles,
-        seeds=args.seeds,
-        trials=args.trials,
-        scene_path=args.scene,
-        package_dirs=tuple(args.package_dir or ()),
-        experiments=experiments,
-        table1=args.table1,
-        force=args.force,
-        resume=args.resume,
-    )
-    print((out / "table2.md").read_text())
-    print(f"wall time {result['wall_seconds']:.1f} s")
-    return 0
+        from armrl.tools.links import reproduce_links
 
+        planner = {} if args.planner_starts is None else {"planner_starts": args.planner_starts}
+        result = reproduce_links(out, links=args.links, **common, **planner)
+        table = out / "links.md"
+    else:
+        from armrl.tools.reproduce import reproduce
 
-def _reproduce_links(args: argparse.Namespace, out: Path, experiments: tuple[str, ...]) -> int:
-    """``armrl reproduce --links``: a reproduction per arm (:mod:`armrl.tools.links`)."""
-    from armrl.tools.links import reproduce_links
-
-    result = reproduce_links(
-        out,
-        links=args.links,
-        budget=args.budget,
-        cycles=args.cycles,
-        seeds=args.seeds,
-        trials=args.trials,
-        experiments=experiments,
-        table1=args.table1,
-        package_dirs=tuple(args.package_dir or ()),
-        force=args.force,
-        resume=args.resume,
-        **({} if args.planner_starts is None else {"planner_starts": args.planner_starts}),
-    )
-    print((out / "links.md").read_text())
+        if args.planner_starts is not None:
+            raise ConfigError("--planner-starts: applies with --links only")
+        result = reproduce(out, scene_path=args.scene, **common)
+        table = out / "table2.md"
+    print(table.read_text())
     print(f"wall time {result['wall_seconds']:.1f} s")
     return 0
 

@@ -67,7 +67,7 @@ ARMS = {
     2: LinkArm("paper", quick=None, paper=None),  # 4 cycles; 10 to 60, to its best level
     3: LinkArm("three_link", quick=2, paper=20),
     4: LinkArm("four_link", quick=2, paper=60),
-    5: LinkArm("five_link", quick=2, paper=20),  # as few as shows it learns: docs/learning.md
+    5: LinkArm("five_link", quick=2, paper=20),  # "as few as you can" (issue 15): 100,000
 }
 PAPER_SCENE = "paper"  # run as reproduce's default scene, recorded as a plain reproduction's
 OUTPUTS = ("links.csv", "links.md", "links_learning.png")
