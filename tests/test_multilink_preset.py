@@ -46,11 +46,13 @@ def test_arms_of_three_or_more_joints_get_the_multi_link_preset(scene, tilings, 
     assert config.preset == "multi-link"
     assert config.agent.cmac.tilings == tilings
     assert config.agent.gamma == (0.98 if config.agent.kind == "ahc" else 0.95)
-    # everything else is the paper's preset
     paper = preset(experiment, scene=scene, preset="paper")
     assert paper.preset == "paper" and paper.agent.cmac.tilings == 8
-    same = dataclasses.replace(config.agent, gamma=paper.agent.gamma, cmac=paper.agent.cmac)
-    assert same == paper.agent
+    changed = {"gamma": paper.agent.gamma, "cmac": paper.agent.cmac}
+    if experiment == "ahc-pos":  # twice the two-link preset's 0.0005
+        assert config.agent.beta == 0.001 and paper.agent.beta == 0.0005
+        changed["beta"] = paper.agent.beta
+    assert dataclasses.replace(config.agent, **changed) == paper.agent  # the rest is the paper's
 
 
 def test_table1_is_the_paper_preset_on_any_arm():

@@ -38,13 +38,21 @@ DEVIATIONS = {
     # 2 Nm it succeeds in 86 % of trials in cycle 6 (mean of 4 seeds).
     "ahc-tor": {"sigma_start": 2.0},
 }
-# armrl's preset for arms of three or more links (``preset = "multi-link"``), measured on
-# scenes/three_link.toml over 100,000 trials, 4 seeds (docs/learning.md, "More links"):
-# with 8 tilings of the 6-D state the odd displacements 1, 3, ..., 11 repeat modulo 8 (so
-# dimensions 1 and 5 share their offsets); with 16 they do not, and with gamma 0.98 (trials
-# last about 30 steps rather than 10 to 15) AHC-TOR reaches 969 greedy successes of 1000
-# against 864 with the two-link preset.  The tilings are per arm, multi_link_tilings(n).
-MULTI_LINK = {"ahc": {"gamma": 0.98}, "q": {}}
+# armrl's preset for arms of three or more links (``preset = "multi-link"``), measured over
+# 100,000 trials on scenes/three_link.toml and 300,000 on four_link.toml, 4 seeds each
+# (docs/learning.md, "More links"): with 8 tilings of the 6-D state the odd displacements
+# 1, 3, ..., 11 repeat modulo 8 (the first and fifth dimensions, and the second and sixth,
+# are shifted alike); with 16 they are not (multi_link_tilings(n), per arm).  With gamma
+# 0.98 (trials last about 30 steps rather than 10 to 15) AHC-TOR reaches 969 greedy
+# successes of 1000 on three links against 864 with the two-link preset; AHC-POS's beta of
+# 0.001 keeps the two-link preset's step per weight (0.0005 / 8 = 0.001 / 16) and reaches
+# 980.5 on four links against 876.5 with 0.0005.
+MULTI_LINK = {
+    "ahc-pos": {"gamma": 0.98, "beta": 0.001},
+    "ahc-tor": {"gamma": 0.98},
+    "q-pos": {},
+    "q-tor": {},
+}
 PRESETS = ("auto", "paper", "multi-link")
 CONTROL = {"ahc-pos": "position", "ahc-tor": "torque", "q-pos": "position", "q-tor": "torque"}
 
@@ -58,8 +66,8 @@ class TrainConfig:
         "auto",
         choices=PRESETS,
         doc="the paper's preset (paper) or armrl's for arms of three or more links "
-        "(multi-link: more tilings, and gamma 0.98 for AHC); auto picks by the arm's joints, "
-        "and the run records which",
+        "(multi-link: more tilings; for AHC gamma 0.98, and beta 0.001 for AHC-POS); "
+        "auto picks by the arm's joints, and the run records which",
     )
     control: str = field("position", choices=("position", "torque"))
     cycles: int = field(10, ge=1, doc="training cycles")
@@ -147,7 +155,7 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
         values.update(DEVIATIONS.get(experiment, {}))
     cmac = None
     if choice == "multi-link":
-        values.update(MULTI_LINK[values["kind"]])
+        values.update(MULTI_LINK[experiment])
         joints = arm_joints(scene, urdf, tuple(overrides.get("package_dirs", ())))
         cmac = CMACConfig(tilings=multi_link_tilings(joints))
     agent = CONFIGS[values["kind"]](**values, **({"cmac": cmac} if cmac else {}))
