@@ -96,7 +96,7 @@ def test_group_offsets_are_odd_displacements_over_its_dimensions():
 
 
 def test_a_hashed_group_is_deterministic_and_spread():
-    coder = coder_of(tilings=0 + 1, groups=("velocities:4",), max_cells=64)  # 6^3 > 64
+    coder = coder_of(tilings=1, groups=("velocities:4",), max_cells=64)  # 6^3 > 64
     assert coder.hashed_tilings[1:].all() and (coder.blocks[1:] == 64).all()
     x = states(coder, 2000, seed=3)
     idx = coder.indices(x)

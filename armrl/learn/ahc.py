@@ -181,7 +181,7 @@ class AHCAgent(Learner):
         super().__init__(config, lower, upper, seeds, continuous)
         n, size, b = self.n, self.coder.size, self.batch
         self.weights = np.zeros((b, 1 + 2 * n, size), dtype=config.cmac.dtype)
-        self.weights[:, 1 + n :] = config.sigma_start / self.coder.tilings
+        self.weights[:] = self.initial_weights(0)  # the same for every seed
         self.queue = TraceQueue(b, config.queue, self.coder.tilings, 3 * n, np.float64)
         alpha, beta = self.step_sizes
         self.lanes = AHCLanes(
@@ -211,10 +211,12 @@ class AHCAgent(Learner):
         t = self.coder.tilings
         return self.config.alpha / t, self.config.beta / t
 
-    def touched(self) -> np.ndarray:
-        """``(B, size)`` bool: the cells whose critic weight has moved from 0 (every update
-        moves the critic: Eq. 2)."""
-        return self.weights[:, 0] != 0
+    def initial_weights(self, seed: int) -> np.ndarray:
+        """The weights ``(1 + 2n, size)`` every lane starts from, whatever its ``seed``: V and
+        mu at 0, sigma at ``sigma_start`` divided among the tilings."""
+        w = np.zeros(self.weights.shape[1:], dtype=self.weights.dtype)
+        w[1 + self.n :] = self.config.sigma_start / self.coder.tilings
+        return w
 
     def lane_values(self, obs: np.ndarray, lane: int) -> np.ndarray:
         """Lane ``lane``'s critic ``V(x)`` in many states ``obs`` ``(K, 2n)``: ``(K,)``

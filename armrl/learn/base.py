@@ -9,6 +9,7 @@ so that its output moves by ``alpha * ...``.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -33,7 +34,7 @@ class LearnerConfig:
     cmac: CMACConfig = field(CMACConfig())
 
 
-class Learner:
+class Learner(ABC):
     """A batch of ``B`` lanes of one learner on CMACs over an arm's state.
 
     Parameters
@@ -151,13 +152,22 @@ class Learner:
         """How full each tiling's block of weights is: ``(B, T)``, the share of its weights
         that learning has moved (:meth:`touched`), to size hashed tables by what the task
         visits (docs/learning.md)."""
-        touched = self.touched()
-        starts = np.append(self.coder.base, self.coder.size)
-        return np.add.reduceat(touched, starts[:-1], axis=1) / self.coder.blocks
+        return np.add.reduceat(self.touched(), self.coder.base, axis=1) / self.coder.blocks
 
     def touched(self) -> np.ndarray:
-        """``(B, size)`` bool: the CMAC cells whose weights learning has moved."""
-        raise NotImplementedError
+        """``(B, size)`` bool: the CMAC cells where some weight has moved from the lane's
+        :meth:`initial_weights` (a lane's weights hold the cells on their axis 1)."""
+        others = tuple(k for k in range(self.weights.ndim - 1) if k != 1)
+        return np.stack(
+            [
+                (self.weights[lane] != self.initial_weights(int(seed))).any(axis=others)
+                for lane, seed in enumerate(self.seeds)
+            ]
+        )
+
+    @abstractmethod
+    def initial_weights(self, seed: int) -> np.ndarray:
+        """The weights one lane of seed ``seed`` starts from, as ``weights[lane]``."""
 
     @property
     def memory_bytes(self) -> int:

@@ -239,16 +239,6 @@ class QAgent(Learner):
         init = np.random.default_rng([seed, 1]).uniform(lo, hi, self.weights.shape[1:])
         return (init / self.coder.tilings).astype(self.weights.dtype)
 
-    def touched(self) -> np.ndarray:
-        """``(B, size)`` bool: the cells where some joint's Q of some action has moved from
-        its initial value."""
-        return np.stack(
-            [
-                (self.weights[lane] != self.initial_weights(int(seed))).any(axis=(0, 2))
-                for lane, seed in enumerate(self.seeds)
-            ]
-        )
-
     @property
     def step_size(self) -> float:
         """``beta`` per weight: Table 1's value divided by the number of tilings."""
