@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from armrl.envs import ArmEnv
+from armrl.envs import ArmEnv, ArmVectorEnv
 from armrl.errors import ConfigError, PlanarModelError, SceneError, URDFError
 from armrl.model.arm import Arm, load_arm
 from armrl.model.scene import Scene, load_scene
@@ -18,6 +18,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Arm",
     "ArmEnv",
+    "ArmVectorEnv",
     "ConfigError",
     "PlanarModelError",
     "Scene",
@@ -28,4 +29,8 @@ __all__ = [
 ]
 
 if "armrl/TwoLinkReach-v0" not in gym.registry:
-    gym.register(id="armrl/TwoLinkReach-v0", entry_point="armrl.envs.arm_env:ArmEnv")
+    gym.register(
+        id="armrl/TwoLinkReach-v0",
+        entry_point="armrl.envs.arm_env:ArmEnv",
+        vector_entry_point="armrl.envs.vector_env:ArmVectorEnv",
+    )

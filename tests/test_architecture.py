@@ -18,7 +18,7 @@ LAYERS = (
     ("model",),
     ("sim",),
     ("envs", "learn"),
-    ("train",),
+    ("train", "sb3"),
     ("viz", "tools"),
     ("cli",),
 )

@@ -519,8 +519,10 @@ def test_actions_beyond_the_bound_are_clipped(free_scene, mode, big, bound):
     # and the bound really acts: a smaller action gives a different state
     sim, _ = one_step(scene, (0.0, 0.5), (0.0, 0.0), np.array(bound) * 0.5, mode=mode)
     assert not np.array_equal(sim.dq, sims[1][1])
-    env = armrl.ArmEnv(free_scene, control=mode)
-    np.testing.assert_array_equal(env.action_space.high, np.abs(bound))
+    # the environment's normalised action of 1 is the bound with the whole effort range
+    env = armrl.ArmEnv(free_scene, control=mode, max_torque=np.inf)
+    np.testing.assert_array_equal(env.action_space.high, 1.0)
+    np.testing.assert_array_equal(env.action_scale, np.abs(bound))
 
 
 # -- the environment ----------------------------------------------------------------------------
@@ -528,9 +530,7 @@ def test_actions_beyond_the_bound_are_clipped(free_scene, mode, big, bound):
 def test_check_env(control):
     env = armrl.ArmEnv(control=control)
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # a warning of the checker is a failure here ...
-        # ... but for its advice to normalise the action box: the units are Nm and rad
-        warnings.filterwarnings("ignore", ".*symmetric and normalized space.*", UserWarning)
+        warnings.simplefilter("error")  # a warning of the checker is a failure here
         check_env(env, skip_render_check=True)
 
 
@@ -742,9 +742,9 @@ def test_start_sampler_state_round_trip(scene):
 def test_env_reports_a_dynamics_blowup_in_info():
     """Past the hard speed bound the trial ends as a failure flagged ``blowup``, without NaN."""
     scene = make_scene(obstacles=[], sim={"max_speed": 1.0})
-    env = armrl.ArmEnv(scene, control="torque")
+    env = armrl.ArmEnv(scene, control="torque", max_torque=np.inf)
     env.reset(options={"q": [0.0, 0.5]})
-    obs, r, terminated, truncated, info = env.step(scene.arm.effort)  # full torque
+    obs, r, terminated, truncated, info = env.step(np.ones(2))  # full torque
     assert (info["event"], info["hit"], terminated, truncated) == ("blowup", None, True, False)
     assert r == scene.config.reward.collision_floor
     assert np.isfinite(obs).all() and env.observation_space.contains(obs)

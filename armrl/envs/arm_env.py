@@ -7,10 +7,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
+from armrl.envs.info import lane_info
+from armrl.envs.spaces import action_scale, action_space, observation_space, physical
 from armrl.model.scene import Scene, load_scene
-from armrl.sim import EVENT_NAMES, BatchSim, sample_starts
+from armrl.sim import BatchSim, StartSampler, StepResult
+
+LANE = np.array([0])
 
 
 class ArmEnv(gym.Env):
@@ -24,15 +27,17 @@ class ArmEnv(gym.Env):
     -----------
     ``Box(2n)``: the paper's state ``x = [theta_1, dtheta_1, ..., theta_n, dtheta_n]``,
     angles in rad within the joint limits, velocities in rad/s within
-    ``+-sim.max_speed``.
+    ``+-sim.max_speed`` (past which a trial ends as a blow-up).
 
     Action
     ------
-    ``Box(n)``.  With ``control="torque"`` the joint torques in Nm, bounded by the
-    URDF's effort limits; with ``control="position"`` the position change
-    ``dtheta`` (rad) that the PD controller of Eq. 7 tracks over the control period,
-    bounded by ``sim.max_position_change``.  Actions outside the box are clipped;
-    NaN or infinite actions raise ``ValueError``.
+    ``Box(-1, 1, (n,), float32)``, normalised: an action of 1 is :attr:`action_scale`.
+    With ``control="torque"`` that is ``max_torque`` Nm on every joint (the scene's
+    ``env.max_torque``, else :func:`armrl.envs.spaces.default_max_torque` of the arm:
+    7.0 Nm on the paper's arm), within the URDF's effort limits; with
+    ``control="position"`` the position change ``sim.max_position_change`` (1 rad) that
+    the PD controller of Eq. 7 tracks over the control period.  Actions outside the box
+    are clipped; NaN or infinite actions raise ``ValueError``.
 
     Reward (section 3)
     ------------------
@@ -46,7 +51,10 @@ class ArmEnv(gym.Env):
     Starting state
     --------------
     Uniformly random angles within the joint limits (less ``sim.start_margin``), free
-    of obstacles and away from the destination, at rest.
+    of obstacles and away from the destination, at rest, drawn by
+    :class:`~armrl.sim.StartSampler` from the environment's generator: lane ``i`` of
+    :class:`~armrl.envs.ArmVectorEnv` seeded with ``seed`` follows the same trials as an
+    ``ArmEnv`` seeded with ``seed + i`` given the same actions.
 
     Info
     ----
@@ -61,6 +69,10 @@ class ArmEnv(gym.Env):
         ``scenes/paper.toml``.
     control
         ``"torque"`` or ``"position"``.
+    max_torque
+        Torque (Nm) of an action of 1 (default: the scene's, else the arm's,
+        :func:`~armrl.envs.spaces.action_scale`).  ``max_torque=float("inf")`` gives the
+        URDF's whole effort range.
     render_mode
         Only ``None`` is supported here; :mod:`armrl.viz` streams training to a browser.
     """
@@ -71,6 +83,7 @@ class ArmEnv(gym.Env):
         self,
         scene: Scene | str | os.PathLike | None = None,
         control: str = "torque",
+        max_torque: float | None = None,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None:
@@ -78,15 +91,10 @@ class ArmEnv(gym.Env):
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         self.control = control
         self.sim = BatchSim(self.scene, batch=1, mode=control)
-        arm, cfg = self.scene.arm, self.scene.config.sim
-        vmax = np.full(arm.n_joints, cfg.max_speed)
-        low = np.stack([arm.lower, -vmax], axis=1).ravel()
-        high = np.stack([arm.upper, vmax], axis=1).ravel()
-        self.observation_space = spaces.Box(low, high, dtype=np.float64)
-        bound = (
-            arm.effort if control == "torque" else np.full(arm.n_joints, cfg.max_position_change)
-        )
-        self.action_space = spaces.Box(-bound, bound, dtype=np.float64)
+        self.action_scale = action_scale(self.scene, control, max_torque)
+        self.observation_space = observation_space(self.scene)
+        self.action_space = action_space(self.scene.arm.n_joints)
+        self._starts: StartSampler | None = None
 
     def _obs(self) -> np.ndarray:
         obs = self.sim.observation()[0]
@@ -101,34 +109,32 @@ class ArmEnv(gym.Env):
         ``options={"q": angles}`` starts from the given configuration instead.
         """
         super().reset(seed=seed)
+        if seed is not None or self._starts is None:
+            self._starts = StartSampler(self.sim, [self.np_random])
         if options and "q" in options:
-            q = np.asarray(options["q"], dtype=float).reshape(1, -1)
+            self.sim.set_state(LANE, np.asarray(options["q"], dtype=float).reshape(1, -1))
         else:
-            q = sample_starts(self.sim, self.np_random, 1)
-        self.sim.set_state(np.array([0]), q)
-        return self._obs(), self._info(None, -1, -1)
+            self._starts.reset(LANE)
+        return self._obs(), self._info(None)
 
     def step(self, action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """One control step (``sim.substeps`` integration steps)."""
-        result = self.sim.step(np.asarray(action, dtype=float).reshape(1, -1))
-        info = self._info(EVENT_NAMES[result.event[0]], result.hit_joint[0], result.hit_obstacle[0])
+        """One control step (``sim.substeps`` integration steps) of the normalised
+        ``action``."""
+        action = physical(np.asarray(action).reshape(1, -1), self.action_scale)
+        result = self.sim.step(action)
         return (
             self._obs(),
             float(result.reward[0]),
             bool(result.terminated[0]),
             bool(result.truncated[0]),
-            info,
+            self._info(result),
         )
 
-    def _info(self, event: str | None, joint: int, obstacle: int) -> dict[str, Any]:
-        hit = None
-        if event == "collision":
-            hit = self.scene.obstacles[obstacle].name
-        elif event == "joint_limit":
-            hit = self.scene.arm.joint_names[joint]
+    def _info(self, result: StepResult | None) -> dict[str, Any]:
+        info = lane_info(self.scene, self.sim, result)
         return {
-            "event": event,
-            "hit": hit,
-            "end_effector": self.sim.end_effector()[0],
-            "steps": int(self.sim.steps[0]),
+            "event": info["event"][0],
+            "hit": info["hit"][0],
+            "end_effector": info["end_effector"][0],
+            "steps": int(info["steps"][0]),
         }

@@ -111,6 +111,18 @@ class ObstacleConfig:
 
 
 @dataclass(frozen=True)
+class EnvConfig:
+    """The Gymnasium interface's action scale (:mod:`armrl.envs.spaces`)."""
+
+    max_torque: float | None = field(
+        None,
+        gt=0.0,
+        doc="torque (Nm) of a torque action of 1 in ArmEnv and ArmVectorEnv (default: from "
+        "the arm, armrl.envs.spaces.default_max_torque)",
+    )
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     """A whole scene file."""
 
@@ -126,6 +138,7 @@ class SceneConfig:
     pd: PDConfig = field(PDConfig())
     goal: GoalConfig = field(GoalConfig())
     reward: RewardConfig = field(RewardConfig())
+    env: EnvConfig = field(EnvConfig())
     obstacles: tuple[ObstacleConfig, ...] = field(())
 
 

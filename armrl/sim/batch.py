@@ -194,6 +194,16 @@ class BatchSim:
         """End-effector positions ``(B, 2)``."""
         return self.arm.end_effector(self.q)
 
+    def tip(self) -> np.ndarray:
+        """End-effector positions ``(B, 2)`` by the compiled planar model, which agrees with
+        Pinocchio's (:meth:`end_effector`, used without it) to 1e-12 m
+        (``tests/test_planar.py``), at a tenth of the cost on a batch."""
+        if self.stepper is None:
+            return self.end_effector()
+        offset = np.empty((self.batch, 2))
+        goal_offsets(self.q, self.stepper.arrays, np.empty((self.n, 5)), offset)
+        return offset + self.scene.goal
+
     def in_collision(self, q: np.ndarray) -> np.ndarray:
         """Which configurations ``(K, n)`` touch an obstacle or lie outside the limits."""
         q = np.ascontiguousarray(q, dtype=float)
@@ -210,7 +220,7 @@ class BatchSim:
             raise ValueError("action contains NaN or infinity")
         return np.clip(action, -self._limit, self._limit)
 
-    def step(self, action: np.ndarray) -> StepResult:
+    def step(self, action: np.ndarray, active: np.ndarray | None = None) -> StepResult:
         """Advance every lane by one control step.
 
         Parameters
@@ -219,27 +229,41 @@ class BatchSim:
             ``(B, n)`` torques (Nm) or position changes (rad), by :attr:`mode`.  It is
             validated and clipped as by :meth:`check_action` (the numba backend does both
             inside its kernel, on a copy).
+        active
+            ``(B,)`` bool: step only these lanes (default all).  The others keep their
+            state and step count, whatever their action, and report no event and a zero
+            reward.
         """
+        if active is not None:
+            active = np.ascontiguousarray(active, dtype=np.bool_)
+            if active.shape != (self.batch,):
+                raise ValueError(f"active must have shape {(self.batch,)}, got {active.shape}")
         if self.stepper is not None:
             action = np.array(action, dtype=np.float64, order="C")  # a copy: clipped in place
             if action.shape != (self.batch, self.n):
                 raise ValueError(
                     f"action must have shape {(self.batch, self.n)}, got {action.shape}"
                 )
-            out = self.stepper.step(self.q, self.dq, self.steps, action)
+            out = self.stepper.step(self.q, self.dq, self.steps, action, active)
             result = StepResult(**out._asdict())
         else:
-            result = self._step_reference(action)
+            result = self._step_reference(action, active)
         ended = result.terminated | result.truncated
         self.end_q[ended] = self.q[ended]
         return result
 
-    def _step_reference(self, action: np.ndarray) -> StepResult:
+    def _step_reference(self, action: np.ndarray, active: np.ndarray | None) -> StepResult:
         """:meth:`step` with Pinocchio's ABA and coal's collision checks."""
+        alive = np.ones(self.batch, dtype=bool)
+        if active is not None:
+            alive[:] = active
+            action = np.asarray(action, dtype=float)
+            if action.shape == (self.batch, self.n):  # an inactive lane's may be anything
+                action = np.where(alive[:, None], action, 0.0)
         action = self.check_action(action)
         cfg = self.scene.config
         dt, arm = cfg.sim.dt, self.arm
-        alive = np.ones(self.batch, dtype=bool)
+        stepped = alive.copy()
         event = np.zeros(self.batch, dtype=np.int64)
         now = np.zeros(self.batch, dtype=np.int64)  # the events of one substep
         hit_joint = np.full(self.batch, -1, dtype=np.int64)
@@ -275,12 +299,13 @@ class BatchSim:
                 alive &= ~ended
                 if not alive.any():
                     break
-        self.steps += 1
+        self.steps += stepped
         reached = alive & (
             np.linalg.norm(self.end_effector() - self.scene.goal, axis=1) <= cfg.goal.tolerance
         )
         terminated = np.empty(self.batch, dtype=bool)
         truncated = np.empty(self.batch, dtype=bool)
         laws.step_events(event, reached, self.steps, cfg.sim.max_steps, terminated, truncated)
-        r = reward(self.scene, event, self.dq, hit_joint)
+        r = np.where(stepped, reward(self.scene, event, self.dq, hit_joint), 0.0)
+        event[~stepped], terminated[~stepped], truncated[~stepped] = NONE, False, False
         return StepResult(r, event, terminated, truncated, hit_joint, hit_obstacle)

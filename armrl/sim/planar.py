@@ -424,12 +424,20 @@ class PlanarStepper:
         kernels.screen_starts(*args, q, ok, unsure)
         return ok, unsure
 
-    def step(self, q: np.ndarray, dq: np.ndarray, steps: np.ndarray, action: np.ndarray):
-        """One control step of every lane, in place on ``q``, ``dq`` ``(B, n)`` and ``steps``
-        ``(B,)``.
+    def step(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        steps: np.ndarray,
+        action: np.ndarray,
+        active: np.ndarray | None = None,
+    ):
+        """One control step of every lane (of those where ``active`` ``(B,)`` is true), in
+        place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``.
 
         ``action`` ``(B, n)``, C-contiguous float64, is clipped to the actuator bounds in
-        place; ``ValueError`` if it holds NaN or infinity (then nothing moves).
+        place; ``ValueError`` if an active lane's holds NaN or infinity (then nothing
+        moves).  The outputs of inactive lanes are ``NONE`` events and zero rewards.
 
         Returns
         -------
@@ -437,5 +445,5 @@ class PlanarStepper:
             ``reward, event, terminated, truncated, hit_joint, hit_obstacle``, each ``(B,)``.
         """
         out = step_outputs(q.shape[0])
-        control_step(q, dq, steps, action, self.arrays, self.ws, out)
+        control_step(q, dq, steps, action, active, self.arrays, self.ws, out)
         return out

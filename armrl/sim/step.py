@@ -251,11 +251,12 @@ def step_lanes(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cov
 
 
 @kernel(_nrt=False)
-def control_step(q, dq, steps, action, arrays, ws, out):  # pragma: no cover
+def control_step(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cover
     """One control step of a batch, in place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``.
 
-    Exactly :meth:`armrl.sim.batch.BatchSim.step` (see the module docstring).  ``action``
-    ``(B, n)`` is clipped to ``[-bound, bound]`` in place; if any lane's action holds
+    Exactly :meth:`armrl.sim.batch.BatchSim.step` (see the module docstring), of the lanes
+    where ``active`` ``(B,)`` is true (every lane if it is None).  ``action``
+    ``(B, n)`` is clipped to ``[-bound, bound]`` in place; if any active lane's action holds
     NaN or infinity, ``ValueError`` is raised before any lane moves.  ``arrays`` is a
     :class:`StepArrays`, ``ws`` a :class:`Workspace`; the results go to ``out``
     (:class:`StepOutputs`).
@@ -263,5 +264,5 @@ def control_step(q, dq, steps, action, arrays, ws, out):  # pragma: no cover
     Compiled without numba's reference counting (``_nrt=False``: nothing is allocated
     here), which would otherwise cost a third of the time in atomic increments.
     """
-    check_actions(action, None)
-    step_lanes(q, dq, steps, action, None, arrays, ws, out)
+    check_actions(action, active)
+    step_lanes(q, dq, steps, action, active, arrays, ws, out)
