@@ -70,13 +70,26 @@ def cmd_view(args: argparse.Namespace) -> int:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """``armrl evaluate``: saved agents with and without exploration (the mean over the
     seeds, and the lowest and highest seed's successes)."""
+    from armrl.tools.baseline import evaluate_baseline, is_baseline, read_baseline
     from armrl.train.runs import load_run
     from armrl.train.trainer import evaluate
 
-    config, scene, agent = load_run(Path(args.run))
-    print(f"{config.experiment}: {agent.batch} agent(s), {args.trials} trials each")
+    run = Path(args.run)
+    if is_baseline(run):
+        config = read_baseline(run)
+        print(f"{config.experiment}: {config.seeds} SB3 model(s), {args.trials} trials each")
+
+        def results(greedy: bool) -> dict:
+            return evaluate_baseline(run, args.trials, greedy, seed=args.seed)
+    else:
+        config, scene, agent = load_run(run)
+        print(f"{config.experiment}: {agent.batch} agent(s), {args.trials} trials each")
+
+        def results(greedy: bool) -> dict:
+            return evaluate(scene, agent, config.control, args.trials, greedy, seed=args.seed)
+
     for greedy in (False, True):
-        res = evaluate(scene, agent, config.control, args.trials, greedy=greedy, seed=args.seed)
+        res = results(greedy)
         label = "greedy     " if greedy else "exploring  "
         succ = res["successes"]
         print(
@@ -87,6 +100,37 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             f"limits {res['joint_limits'].mean():7.1f}  "
             f"timeouts {res['timeouts'].mean():7.1f}"
         )
+    return 0
+
+
+def cmd_baseline(args: argparse.Namespace) -> int:
+    """``armrl baseline``: an SB3 algorithm on the task (:mod:`armrl.tools.baseline`)."""
+    from armrl.tools.baseline import BaselineConfig, train_baseline
+    from armrl.train.runs import clear_run
+
+    config = BaselineConfig(
+        algorithm=args.algorithm,
+        control=args.control,
+        hyperparameters=args.hyperparameters,
+        steps=args.steps,
+        seeds=args.seeds,
+        seed=args.seed,
+        lanes=args.lanes,
+        threads=args.threads,
+        scene=str(Path(args.scene).resolve()) if args.scene and Path(args.scene).exists()
+        else (args.scene or ""),
+    )  # fmt: skip
+    default = f"runs/{config.experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = check_output(args.out or default, "--out", folder=True)
+    if out.exists() and any(out.iterdir()):
+        if not args.force:
+            raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
+        for path in out.glob("model-seed*.zip"):
+            path.unlink()
+        clear_run(out)
+    print(f"{config.experiment}: {config.seeds} seed(s) x {config.steps} env steps on "
+          f"{config.lanes} lanes, {config.hyperparameters} hyperparameters -> {out}")  # fmt: skip
+    train_baseline(out, config)
     return 0
 
 

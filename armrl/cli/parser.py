@@ -182,10 +182,40 @@ def _saved_runs(sub) -> None:
     p.set_defaults(func=commands.cmd_view)
 
     p = _parser(sub, "evaluate", "run saved agents with and without exploration")
-    p.add_argument("run", help="a run directory of armrl train")
+    p.add_argument("run", help="a run directory of armrl train or armrl baseline")
     p.add_argument("--trials", type=POSITIVE, default=1000, help="trials per agent")
     p.add_argument("--seed", type=SEED, default=12345, help="seed of the random starts")
     p.set_defaults(func=commands.cmd_evaluate)
+
+
+def _baseline(sub) -> None:
+    from armrl.tools.baseline import ALGORITHMS, HYPERPARAMETERS
+
+    p = _parser(
+        sub,
+        "baseline",
+        "train Stable-Baselines3's SAC, PPO or TD3 on the task",
+        description="Train an SB3 algorithm on armrl.sb3.make_vec_env and write the run "
+        "files of armrl train (config.toml, metrics.csv per 5000 trials, summary.json), "
+        "with each seed's model; needs pip install 'armrl[sb3]'.",
+    )
+    p.add_argument("algorithm", choices=ALGORITHMS, help="the SB3 algorithm")
+    p.add_argument("--control", choices=("torque", "position"), default="torque")
+    p.add_argument("--steps", type=POSITIVE, default=300_000, help="env steps per seed")
+    p.add_argument("--seeds", type=POSITIVE, default=1, help="models, one after another")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the first model")
+    p.add_argument("--lanes", type=POSITIVE, default=8, help="lanes of each model's VecEnv")
+    p.add_argument(
+        "--hyperparameters",
+        choices=tuple(HYPERPARAMETERS),
+        default="default",
+        help="SB3's defaults, or RL-Zoo's settings",
+    )
+    p.add_argument("--threads", type=POSITIVE, default=1, help="torch threads")
+    p.add_argument("--scene", help="scene file or packaged scene name (default: paper)")
+    p.add_argument("--out", help="run directory (default runs/ALGORITHM-CONTROL-TIMESTAMP)")
+    p.add_argument("--force", action="store_true", help="replace a run in --out")
+    p.set_defaults(func=commands.cmd_baseline)
 
 
 def _crosscheck(sub) -> None:
@@ -380,6 +410,6 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=DefaultsFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_basics, _train, _reproduce, _saved_runs, _bench, _crosscheck, _sweep):
+    for add in (_basics, _train, _baseline, _reproduce, _saved_runs, _bench, _crosscheck, _sweep):
         add(sub)
     return parser

@@ -1,0 +1,309 @@
+"""Deep-RL baselines: Stable-Baselines3's SAC, PPO and TD3 on the task (``armrl baseline``).
+
+A baseline run directory holds the files of an ``armrl train`` run, so that
+``armrl evaluate`` and the readers of ``metrics.csv`` take it as they take a CMAC run:
+
+``config.toml``
+    The :class:`BaselineConfig`.
+``metrics.csv``
+    One row per seed per 5000 trials (:data:`~armrl.train.trainer.METRIC_COLUMNS`, then
+    ``env_steps`` and ``wall_seconds``: where training stood when the block ended).
+``summary.json``
+    Each seed's last block, the hyperparameters as SB3 got them, wall time and rates.
+``model-seed<K>.zip``
+    SB3's saved model of each seed (not committed with the docs' runs: weights).
+
+Each seed trains its own model on :func:`armrl.sb3.make_vec_env` of ``lanes`` lanes; SB3
+trains one model per process, so the seeds run one after another.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from armrl.config import SEED_MAX, field, from_table, read_toml, to_table
+from armrl.errors import ConfigError
+from armrl.sim.events import COLLISION, EVENT_NAMES, JOINT_LIMIT
+from armrl.train.checkpoint import atomic_open
+from armrl.train.trainer import METRIC_COLUMNS
+
+ALGORITHMS = ("sac", "ppo", "td3")
+COLUMNS = (*METRIC_COLUMNS, "env_steps", "wall_seconds")
+# RL-Zoo's settings (rl-baselines3-zoo, hyperparams/*.yml): PPO's for Reacher-v4; SAC's and
+# TD3's MuJoCo settings (10,000 random steps first, TD3 with Gaussian action noise 0.1)
+ZOO: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "batch_size": 32,
+        "n_steps": 512,
+        "gamma": 0.9,
+        "learning_rate": 0.000104019,
+        "ent_coef": 7.52585e-08,
+        "clip_range": 0.3,
+        "n_epochs": 5,
+        "gae_lambda": 1.0,
+        "max_grad_norm": 0.9,
+        "vf_coef": 0.950368,
+    },
+    "sac": {"learning_starts": 10000},
+    "td3": {"learning_starts": 10000, "action_noise_std": 0.1},
+}
+HYPERPARAMETERS = {"default": {name: {} for name in ALGORITHMS}, "zoo": ZOO}
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineConfig:
+    """A baseline run: an SB3 algorithm on the task, trained for ``steps`` env steps."""
+
+    algorithm: str = field("sac", choices=ALGORITHMS, doc="the SB3 algorithm")
+    control: str = field("torque", choices=("torque", "position"))
+    hyperparameters: str = field(
+        "default",
+        choices=tuple(HYPERPARAMETERS),
+        doc="SB3's defaults, or RL-Zoo's settings (PPO's for Reacher; SAC's and TD3's for MuJoCo)",
+    )
+    steps: int = field(300_000, ge=1, doc="env steps per seed")
+    seeds: int = field(1, ge=1, le=64, doc="models, trained one after another")
+    seed: int = field(0, ge=0, le=SEED_MAX, doc="seed of the first model; model k uses seed + k")
+    lanes: int = field(8, ge=1, le=4096, doc="lanes of each model's VecEnv")
+    trials: int = field(5000, ge=1, doc="trials per metrics.csv row")
+    threads: int = field(1, ge=1, le=64, doc="torch threads")
+    scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
+    max_torque: float | None = field(None, gt=0.0, doc="Nm of a torque action of 1")
+
+    @property
+    def experiment(self) -> str:
+        """``sac-tor``, ``ppo-pos``, ...: the name in ``metrics.csv``."""
+        return f"{self.algorithm}-{'tor' if self.control == 'torque' else 'pos'}"
+
+
+def is_baseline(run: Path) -> bool:
+    """Whether ``run``'s ``config.toml`` is a baseline's (it names an ``algorithm``)."""
+    path = Path(run) / "config.toml"
+    return path.is_file() and "algorithm" in read_toml(path)
+
+
+def read_baseline(run: Path) -> BaselineConfig:
+    """The :class:`BaselineConfig` of a baseline run directory."""
+    path = Path(run) / "config.toml"
+    try:
+        return from_table(BaselineConfig, read_toml(path))
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def sb3_kwargs(config: BaselineConfig) -> dict[str, Any]:
+    """The keyword arguments of the SB3 algorithm (beyond policy, env and seed)."""
+    kwargs = dict(HYPERPARAMETERS[config.hyperparameters][config.algorithm])
+    std = kwargs.pop("action_noise_std", None)
+    if std is not None:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        n = _scene(config).arm.n_joints
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(n), np.full(n, std))
+    return kwargs
+
+
+def _scene(config: BaselineConfig):
+    from armrl.model.scene import load_scene
+
+    return load_scene(config.scene or None)
+
+
+class Tally:
+    """Counts the trials that end in a VecEnv step into rows of ``trials`` trials.
+
+    :meth:`add` takes a step's ``dones``, rewards and infos; a row is complete when its
+    ``trials`` trials have ended (lanes in order, so a step that ends more trials than
+    the row needs starts the next row with the rest).
+    """
+
+    def __init__(self, config: BaselineConfig, seed: int, started: float) -> None:
+        self.config, self.seed, self.started = config, seed, started
+        self.rows: list[dict[str, Any]] = []
+        self.starts: list[np.ndarray] = []
+        self._new()
+
+    def _new(self) -> None:
+        self.counts = dict.fromkeys(EVENT_NAMES[1:], 0)
+        self.steps, self.hits, self.hit_reward = 0, 0, 0.0
+
+    def add(self, dones, rewards, infos, env_steps: int, obs: np.ndarray, values) -> None:
+        """Count the trials ended in one step; ``values(obs)`` gives the critic's value of
+        the new starts, summed into the row's ``v_start``."""
+        for lane in np.flatnonzero(dones):
+            info = infos[lane]
+            self.counts[info["event"]] += 1
+            self.steps += int(info["steps"])
+            if info["event"] in (EVENT_NAMES[COLLISION], EVENT_NAMES[JOINT_LIMIT]):
+                self.hits += 1
+                self.hit_reward += float(rewards[lane])
+            self.starts.append(obs[lane])
+            if sum(self.counts.values()) == self.config.trials:
+                self._row(env_steps, values)
+
+    def _row(self, env_steps: int, values) -> None:
+        c, trials = self.counts, self.config.trials
+        self.rows.append(
+            {
+                "experiment": self.config.experiment,
+                "seed": self.seed,
+                "cycle": len(self.rows) + 1,
+                "trials": trials,
+                "successes": c["goal"],
+                "collisions": c["collision"],
+                "joint_limits": c["joint_limit"],
+                "timeouts": c["timeout"],
+                "steps": self.steps,
+                "mean_steps": self.steps / trials,
+                "blowups": c["blowup"],
+                "collision_reward": self.hit_reward / max(self.hits, 1),
+                "v_start": float(np.mean(values(np.array(self.starts)))),
+                "env_steps": env_steps,
+                "wall_seconds": round(time.perf_counter() - self.started, 3),
+            }
+        )
+        self.starts = []
+        self._new()
+
+
+def start_values(model, obs: np.ndarray) -> np.ndarray:
+    """The model's critic at the observations: PPO's ``V(s)``, SAC's and TD3's
+    ``min Q(s, pi(s))`` with the deterministic action."""
+    import torch
+
+    with torch.no_grad():
+        x = model.policy.obs_to_tensor(obs)[0]
+        if hasattr(model.policy, "predict_values"):
+            return model.policy.predict_values(x).cpu().numpy().ravel()
+        sac = model.__class__.__name__ == "SAC"
+        action = model.policy.actor(x, deterministic=True) if sac else model.policy.actor(x)
+        q = torch.min(torch.cat(model.policy.critic(x, action), dim=1), dim=1).values
+        return q.cpu().numpy()
+
+
+def _callback(tally: Tally, model_values):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Count(BaseCallback):
+        def _on_step(self) -> bool:
+            env_steps = self.num_timesteps
+            loc = self.locals
+            tally.add(loc["dones"], loc["rewards"], loc["infos"], env_steps,
+                      loc["new_obs"], model_values)  # fmt: skip
+            return True
+
+    return Count()
+
+
+def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
+    """Train the baseline run ``out`` (created; its files are written as they come) and
+    return its summary.  ``log`` hears a line per seed."""
+    import stable_baselines3
+    import torch
+
+    from armrl.sb3 import make_vec_env
+
+    torch.set_num_threads(config.threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_open(out / "config.toml", "w") as fh:
+        fh.write(tomli_w.dumps(to_table(config)))
+    cls = getattr(stable_baselines3, config.algorithm.upper())
+    rows: list[dict] = []
+    seeds: dict[str, Any] = {}
+    total = time.perf_counter()
+    for k in range(config.seeds):
+        seed = config.seed + k
+        env = make_vec_env(config.lanes, seed=seed, scene=config.scene or None,
+                           control=config.control, max_torque=config.max_torque)  # fmt: skip
+        model = cls("MlpPolicy", env, seed=seed, verbose=0, **sb3_kwargs(config))
+        started = time.perf_counter()
+        tally = Tally(config, seed, started)
+        model.learn(config.steps, callback=_callback(tally, functools.partial(start_values, model)))
+        wall = time.perf_counter() - started
+        model.save(out / f"model-seed{seed}.zip")
+        rows += tally.rows
+        _write_metrics(out, rows)
+        last = tally.rows[-1] if tally.rows else {}
+        seeds[str(seed)] = {
+            "final": {key: last.get(key) for key in ("successes", "mean_steps", "collisions",
+                                                     "joint_limits", "timeouts", "blowups")},
+            "wall_seconds": round(wall, 3),
+            "env_steps_per_second": round(config.steps / wall, 1),
+            "trials": sum(r["trials"] for r in tally.rows),
+        }  # fmt: skip
+        log(f"seed {seed}: {len(tally.rows)} rows of {config.trials} trials, last "
+            f"{last.get('successes')} successes, {wall:.0f} s "
+            f"({config.steps / wall:.0f} env steps/s)")  # fmt: skip
+    summary = {
+        "experiment": config.experiment,
+        "algorithm": config.algorithm,
+        "sb3_version": stable_baselines3.__version__,
+        "torch_version": torch.__version__,
+        "hyperparameters": config.hyperparameters,
+        "sb3_kwargs": {k: repr(v) for k, v in sb3_kwargs(config).items()},
+        "seeds": seeds,
+        "wall_seconds": round(time.perf_counter() - total, 3),
+        "config": dataclasses.asdict(config),
+    }
+    with atomic_open(out / "summary.json", "w") as fh:
+        fh.write(json.dumps(summary, indent=2))
+    return summary
+
+
+def _write_metrics(out: Path, rows: list[dict]) -> None:
+    with atomic_open(out / "metrics.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(
+                {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
+            )
+
+
+def evaluate_baseline(
+    run: Path, trials: int, greedy: bool, seed: int = 12345, lanes: int = 50
+) -> dict[str, np.ndarray]:
+    """Each seed's saved model for ``trials`` trials without learning, as
+    :func:`armrl.train.trainer.evaluate` runs a CMAC run: per-seed arrays ``successes``,
+    ``collisions``, ``joint_limits``, ``timeouts``, ``blowups``, ``steps`` and
+    ``mean_steps``.  ``greedy`` takes the policy's deterministic action; the starts come
+    from ``lanes`` lanes seeded ``seed + lane`` (each ends ``trials / lanes`` trials)."""
+    import stable_baselines3
+
+    from armrl.sb3 import ArmVecEnv
+
+    config = read_baseline(run)
+    cls = getattr(stable_baselines3, config.algorithm.upper())
+    lanes = min(lanes, trials)
+    quota = np.full(lanes, trials // lanes) + (np.arange(lanes) < trials % lanes)
+    keys = ("successes", "collisions", "joint_limits", "timeouts", "blowups", "steps")
+    result = {key: np.zeros(config.seeds) for key in keys}
+    names = dict(zip(EVENT_NAMES[1:], ("successes", "collisions", "joint_limits",
+                                       "timeouts", "blowups"), strict=True))  # fmt: skip
+    for k in range(config.seeds):
+        path = Path(run) / f"model-seed{config.seed + k}.zip"
+        if not path.is_file():
+            raise ConfigError(f"{path}: no saved model (the docs' runs are committed without)")
+        model = cls.load(path, device="cpu")
+        env = ArmVecEnv(lanes, config.scene or None, config.control, config.max_torque)
+        env.seed(seed)
+        obs, ended = env.reset(), np.zeros(lanes, dtype=np.int64)
+        while (ended < quota).any():
+            action, _ = model.predict(obs, deterministic=greedy)
+            obs, _, dones, infos = env.step(action)
+            for lane in np.flatnonzero(dones & (ended < quota)):
+                result[names[infos[lane]["event"]]][k] += 1
+                result["steps"][k] += infos[lane]["steps"]
+            ended += dones
+    result["mean_steps"] = result["steps"] / trials
+    return result
