@@ -93,28 +93,36 @@ class ArmVecEnv(VecEnv):
         ended = info.get("final_info", {})
         infos = _lanes(info, self.num_envs)
         for lane in np.flatnonzero(done):  # the step's own info, as DummyVecEnv keeps it
-            infos[lane] = {key: ended[key][lane] for key in _INFO_KEYS}
+            infos[lane] = _lane(ended, lane)
             infos[lane]["terminal_observation"] = info["final_obs"][lane]
-            self.reset_infos[lane] = {key: info[key][lane] for key in _INFO_KEYS}
+            self.reset_infos[lane] = _lane(info, lane)
         for lane, item in enumerate(infos):
             item["TimeLimit.truncated"] = bool(truncated[lane] and not terminated[lane])
         return obs, reward.astype(np.float32), done, infos
 
     def close(self) -> None:
-        """Nothing to release: the lanes live in this process."""
+        """Close the vector environment."""
+        self.env.close()
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        """The attribute of :class:`~armrl.envs.ArmVectorEnv`, once per lane asked for."""
-        return [getattr(self.env, attr_name)] * len(self._indices(indices))
+        """The attribute, once per lane asked for: the single-lane spaces for
+        ``observation_space`` and ``action_space``, else the vector environment's."""
+        single = {"observation_space": "single_observation_space",
+                  "action_space": "single_action_space"}  # fmt: skip
+        return [getattr(self.env, single.get(attr_name, attr_name))] * len(self._indices(indices))
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        """Set an attribute of the vector environment (shared by every lane)."""
+        """Set an attribute of the vector environment, which every lane shares: all lanes
+        or none."""
+        self._all(indices, "set_attr")
         setattr(self.env, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs):
-        """Call a method of the vector environment, once per lane asked for."""
-        method = getattr(self.env, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+        """Call a method of the vector environment (all lanes at once), once; its result
+        is repeated for every lane."""
+        self._all(indices, "env_method")
+        result = getattr(self.env, method_name)(*method_args, **method_kwargs)
+        return [result] * self.num_envs
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
         """No lane is wrapped (use ``VecMonitor`` on the whole)."""
@@ -125,9 +133,20 @@ class ArmVecEnv(VecEnv):
             return range(self.num_envs)
         return [indices] if isinstance(indices, int) else list(indices)
 
+    def _all(self, indices, name: str) -> None:
+        if sorted(self._indices(indices)) != list(range(self.num_envs)):
+            raise ValueError(f"{name}: the lanes share one vector environment: all or none")
+
+
+def _lane(info: dict[str, Any], lane: int) -> dict[str, Any]:
+    """One lane's info, as ``ArmEnv`` gives it (``steps`` a Python int)."""
+    out = {key: info[key][lane] for key in _INFO_KEYS}
+    out["steps"] = int(out["steps"])
+    return out
+
 
 def _lanes(info: dict[str, Any], count: int) -> list[dict[str, Any]]:
-    return [{key: info[key][lane] for key in _INFO_KEYS} for lane in range(count)]
+    return [_lane(info, lane) for lane in range(count)]
 
 
 def make_vec_env(

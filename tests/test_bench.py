@@ -42,6 +42,7 @@ def test_keys_and_settings(result):
         "peers",
         "mesh",
         "ratios",
+        "interface",
         "targets",
         "memory",
     }

@@ -21,7 +21,9 @@ LANES = 6
 
 
 def equal(a, b) -> bool:
-    return a == b if isinstance(a, (str, type(None))) else np.array_equal(a, b)
+    if isinstance(a, (str, type(None), int)):
+        return type(a) is type(b) and a == b
+    return np.array_equal(a, b)
 
 
 @pytest.mark.parametrize("control", ["torque", "position"])
@@ -76,6 +78,10 @@ def test_ppo_trains_on_make_vec_env():
     env = make_vec_env(8, seed=0, control="torque")
     assert isinstance(env, VecMonitor) and isinstance(env.venv, ArmVecEnv)
     assert env.get_attr("control") == ["torque"] * 8
+    assert env.get_attr("action_space", [0]) == [armrl.ArmEnv().action_space]
+    assert env.env_method("close") == [None] * 8
+    with pytest.raises(ValueError, match="all or none"):
+        env.set_attr("control", "position", indices=[2])
     assert env.env_is_wrapped(VecMonitor) == [False] * 8
     model = PPO("MlpPolicy", env, n_steps=128, batch_size=256, n_epochs=2, seed=0)
     model.learn(3072)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gymnasium
 import numpy as np
+import pinocchio as pin
 import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
@@ -238,3 +239,56 @@ def test_a_full_torque_step_from_rest_stays_under_half_the_blowup_speed():
     signs = rng.choice([-1.0, 1.0], (300, arm.n_joints))
     ddq = arm.forward_dynamics(q, np.zeros_like(q), signs * torque)
     assert (np.abs(ddq) * scene.control_period <= scene.config.sim.max_speed / 2 + 1e-9).all()
+
+
+def test_the_bound_holds_with_gravity_in_the_plane():
+    """With gravity in the arm's plane the torque leaves it its share of the bound; where
+    gravity takes more than half, the torque is what holds the arm up."""
+    sim = {"dt": 0.005, "substeps": 10, "max_steps": 100}
+    weak = make_scene(sim={**sim, "gravity": [0.0, -1.0, 0.0]})
+    arm, torque = weak.arm, default_max_torque(weak)
+    rng = np.random.default_rng(4)
+    q = rng.uniform(arm.lower, arm.upper, (300, arm.n_joints))
+    signs = rng.choice([-1.0, 1.0], (300, arm.n_joints))
+    ddq = arm.forward_dynamics(q, np.zeros_like(q), signs * torque)
+    assert 5.5 < torque < default_max_torque(load_scene("paper"))
+    assert (np.abs(ddq) * weak.control_period <= weak.config.sim.max_speed / 2 + 1e-9).all()
+    strong = make_scene(sim={**sim, "gravity": [0.0, -9.81, 0.0]})
+    model = strong.arm.model
+    data = model.createData()
+    hold = max(np.abs(pin.computeGeneralizedGravity(model, data, x)).max() for x in q)
+    # 7.0 Nm less 4.9 Nm of gravity is under the 4.9 Nm that hold the arm up
+    assert default_max_torque(strong) == pytest.approx(hold, rel=0.02)
+
+
+def test_masked_and_partial_seeding_as_sync_vector_env():
+    """Only restarted lanes are reseeded; None in a seed list keeps the lane's generator;
+    the info masks are the restarted lanes."""
+    native = armrl.ArmVectorEnv(3)
+    envs = SyncVectorEnv([lambda: armrl.ArmEnv() for _ in range(3)])
+    mask = np.array([True, False, True])
+    calls = [
+        {"seed": 11},
+        {"seed": [None, 4, None]},
+        {"seed": 20, "options": {"reset_mask": mask}},
+        {},
+        {"seed": [3, None, None], "options": {"reset_mask": mask}},
+    ]
+    for kwargs in calls:
+        a, b = native.reset(**kwargs), envs.reset(**kwargs)
+        assert same(a[0], b[0]) and same_info(a[1], b[1]), kwargs
+    np.testing.assert_array_equal(a[1]["_event"], mask)
+    for bad in (np.array([1, 0, 1]), np.zeros(3, dtype=bool), np.ones(2, dtype=bool)):
+        with pytest.raises(ValueError, match="reset_mask"):
+            native.reset(options={"reset_mask": bad})
+
+
+def test_next_step_ignores_a_restarting_lanes_nan_action():
+    env = armrl.ArmVectorEnv(2, max_torque=np.inf)
+    env.reset(seed=0)
+    term = trunc = np.zeros(2, dtype=bool)
+    while not (term[0] or trunc[0]):
+        *_, term, trunc, _ = env.step(np.array([[1.0, 1.0], [0.0, 0.0]]))
+    env.step(np.array([[np.nan, np.nan], [0.0, 0.0]]))  # lane 0 restarts: not looked at
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([[np.nan, 0.0], [0.0, 0.0]]))

@@ -88,6 +88,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         def results(greedy: bool) -> dict:
             return evaluate(scene, agent, config.control, args.trials, greedy, seed=args.seed)
 
+    if is_baseline(run) and config.algorithm == "td3":
+        print("(TD3's policy is deterministic: its exploring row is the greedy policy too)")
     for greedy in (False, True):
         res = results(greedy)
         label = "greedy     " if greedy else "exploring  "
@@ -105,27 +107,38 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_baseline(args: argparse.Namespace) -> int:
     """``armrl baseline``: an SB3 algorithm on the task (:mod:`armrl.tools.baseline`)."""
+    from armrl.config import from_table
     from armrl.tools.baseline import BaselineConfig, train_baseline
-    from armrl.train.runs import clear_run
+    from armrl.train.runs import RUN_FILE_NAMES, clear_run
 
-    config = BaselineConfig(
-        algorithm=args.algorithm,
-        control=args.control,
-        hyperparameters=args.hyperparameters,
-        steps=args.steps,
-        seeds=args.seeds,
-        seed=args.seed,
-        lanes=args.lanes,
-        threads=args.threads,
-        scene=str(Path(args.scene).resolve()) if args.scene and Path(args.scene).exists()
-        else (args.scene or ""),
-    )  # fmt: skip
+    scene = args.scene or ""
+    if scene and Path(scene).exists():
+        scene = str(Path(scene).resolve())
+    table = {
+        "algorithm": args.algorithm,
+        "control": args.control,
+        "hyperparameters": args.hyperparameters,
+        "steps": args.steps,
+        "seeds": args.seeds,
+        "seed": args.seed,
+        "lanes": args.lanes,
+        "trials": args.trials,
+        "threads": args.threads,
+        "scene": scene,
+    }
+    if args.max_torque is not None:
+        table["max_torque"] = args.max_torque
+    config = from_table(BaselineConfig, table)  # range checks, naming the key
     default = f"runs/{config.experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
     out = check_output(args.out or default, "--out", folder=True)
     if out.exists() and any(out.iterdir()):
         if not args.force:
             raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
-        for path in out.glob("model-seed*.zip"):
+        models = sorted(out.glob("model-seed*.zip"))
+        others = [p.name for p in out.iterdir() if p not in models and p.name not in RUN_FILE_NAMES]
+        if others:  # what clear_run would refuse, checked before a model is deleted
+            clear_run(out)
+        for path in models:
             path.unlink()
         clear_run(out)
     print(f"{config.experiment}: {config.seeds} seed(s) x {config.steps} env steps on "

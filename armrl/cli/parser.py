@@ -196,7 +196,7 @@ def _baseline(sub) -> None:
         "baseline",
         "train Stable-Baselines3's SAC, PPO or TD3 on the task",
         description="Train an SB3 algorithm on armrl.sb3.make_vec_env and write the run "
-        "files of armrl train (config.toml, metrics.csv per 5000 trials, summary.json), "
+        "files of armrl train (config.toml, metrics.csv per --trials trials, summary.json), "
         "with each seed's model; needs pip install 'armrl[sb3]'.",
     )
     p.add_argument("algorithm", choices=ALGORITHMS, help="the SB3 algorithm")
@@ -205,6 +205,7 @@ def _baseline(sub) -> None:
     p.add_argument("--seeds", type=POSITIVE, default=1, help="models, one after another")
     p.add_argument("--seed", type=SEED, default=0, help="seed of the first model")
     p.add_argument("--lanes", type=POSITIVE, default=8, help="lanes of each model's VecEnv")
+    p.add_argument("--trials", type=POSITIVE, default=5000, help="trials per metrics.csv row")
     p.add_argument(
         "--hyperparameters",
         choices=tuple(HYPERPARAMETERS),
@@ -212,6 +213,11 @@ def _baseline(sub) -> None:
         help="SB3's defaults, or RL-Zoo's settings",
     )
     p.add_argument("--threads", type=POSITIVE, default=1, help="torch threads")
+    p.add_argument(
+        "--max-torque",
+        type=float,
+        help="Nm of a torque action of 1 (default: the scene's env.max_torque, else the arm's)",
+    )
     p.add_argument("--scene", help="scene file or packaged scene name (default: paper)")
     p.add_argument("--out", help="run directory (default runs/ALGORITHM-CONTROL-TIMESTAMP)")
     p.add_argument("--force", action="store_true", help="replace a run in --out")

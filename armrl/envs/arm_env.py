@@ -8,7 +8,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from armrl.envs.info import lane_info
+from armrl.envs.info import event_hit
 from armrl.envs.spaces import action_scale, action_space, observation_space, physical
 from armrl.model.scene import Scene, load_scene
 from armrl.sim import BatchSim, StartSampler, StepResult
@@ -20,8 +20,10 @@ class ArmEnv(gym.Env):
     """A planar arm that must reach a destination without touching obstacles or joint limits.
 
     The task of Tham & Prager (1993), section 3, on any planar serial arm that
-    :func:`armrl.load_arm` accepts.  The dynamics are Pinocchio's ABA, collisions
-    are checked with FCL at every integration substep (see :mod:`armrl.sim.batch`).
+    :func:`armrl.load_arm` accepts, simulated by :class:`~armrl.sim.BatchSim` (the
+    compiled planar backend, held against Pinocchio's ABA and coal's collision checks,
+    which it falls back to for an arm it cannot model), with the collision checks at
+    every integration substep.
 
     Observation
     -----------
@@ -97,9 +99,10 @@ class ArmEnv(gym.Env):
         self._starts: StartSampler | None = None
 
     def _obs(self) -> np.ndarray:
-        obs = self.sim.observation()[0]
+        obs = np.empty(2 * self.sim.n)
+        obs[0::2], obs[1::2] = self.sim.q[0], self.sim.dq[0]  # BatchSim.observation's layout
         # a lane stopped at a limit or in contact lies a hair outside its bounds
-        return np.clip(obs, self.observation_space.low, self.observation_space.high)
+        return np.clip(obs, self.observation_space.low, self.observation_space.high, out=obs)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -131,10 +134,9 @@ class ArmEnv(gym.Env):
         )
 
     def _info(self, result: StepResult | None) -> dict[str, Any]:
-        info = lane_info(self.scene, self.sim, result)
-        return {
-            "event": info["event"][0],
-            "hit": info["hit"][0],
-            "end_effector": info["end_effector"][0],
-            "steps": int(info["steps"][0]),
-        }
+        event, hit = None, None
+        if result is not None:
+            event, hit = event_hit(self.scene, int(result.event[0]), int(result.hit_joint[0]),
+                                   int(result.hit_obstacle[0]))  # fmt: skip
+        tip = self.sim.tip()[0]
+        return {"event": event, "hit": hit, "end_effector": tip, "steps": int(self.sim.steps[0])}

@@ -7,7 +7,8 @@ units and are not concerned.
 
 The torque of a full action, unless the scene sets ``env.max_torque``, is taken from the
 arm by :func:`default_max_torque`: a full torque held for one control period from rest
-takes no joint past half the blow-up speed ``sim.max_speed``, in any configuration.  The
+takes no joint past half the blow-up speed ``sim.max_speed``, in a sample of 2000
+configurations.  The
 URDF's effort limits (100 Nm on the paper's 0.5 kg links) are far above that: uniform
 random actions over them end about 30 % of the paper arm's trials in blow-ups, so that a
 deep learner's first exploration never reaches the obstacles (docs/baselines.md).
@@ -27,13 +28,15 @@ SAMPLES = 2000  # configurations over which default_max_torque takes its worst c
 def default_max_torque(scene: Scene, samples: int = SAMPLES) -> float:
     """The torque (Nm) of a full action when the scene sets no ``env.max_torque``.
 
-    ``hold + max_speed / (2 * T * G)``, with ``T`` the control period, ``G`` the largest
-    row sum ``max_i sum_j |M^-1(q)_ij|`` of the inverse joint-space inertia and ``hold``
-    the largest gravity torque ``|g_j(q)|``, both over ``samples`` configurations drawn
-    uniformly within the joint limits (seed 0).  So the same torque on every joint, held
-    from rest for one control step, changes no joint speed by more than
-    ``sim.max_speed / 2`` beyond holding the arm up: 7.0 Nm for the paper's arm, 4.1 Nm
-    for scenes/four_link.toml.
+    ``max(max_speed / (2 * T * G) - hold, hold)``, with ``T`` the control period, ``G``
+    the largest row sum ``max_i sum_j |M^-1(q)_ij|`` of the inverse joint-space inertia and
+    ``hold`` the largest gravity torque ``|g_j(q)|``, both over ``samples`` configurations
+    drawn uniformly within the joint limits (seed 0).  So the same torque on every joint,
+    held from rest for one control step, changes no joint speed by more than
+    ``sim.max_speed / 2`` with gravity acting too, in the configurations sampled: 7.0 Nm
+    for the paper's arm, 4.1 Nm for scenes/four_link.toml (both in a horizontal plane).
+    Where gravity in the arm's plane takes more than half of that, the torque is the
+    holding torque instead, and the bound does not hold.
     """
     arm, cfg = scene.arm, scene.config.sim
     rng = np.random.default_rng(0)
@@ -44,7 +47,7 @@ def default_max_torque(scene: Scene, samples: int = SAMPLES) -> float:
         inverse = np.triu(inverse) + np.triu(inverse, 1).T  # Pinocchio fills the upper half
         gain = max(gain, float(np.abs(inverse).sum(axis=1).max()))
         hold = max(hold, float(np.abs(pin.computeGeneralizedGravity(model, data, q)).max()))
-    return hold + cfg.max_speed / (2.0 * scene.control_period * gain)
+    return max(cfg.max_speed / (2.0 * scene.control_period * gain) - hold, hold)
 
 
 def action_scale(scene: Scene, control: str, max_torque: float | None = None) -> np.ndarray:
@@ -72,10 +75,12 @@ def physical(action, scale: np.ndarray) -> np.ndarray:
     ValueError
         If it holds NaN or infinity (which clipping would hide).
     """
-    action = np.asarray(action, dtype=float)
+    action = np.array(action, dtype=float)  # a copy, clipped and scaled in place
     if not np.isfinite(action).all():
         raise ValueError("action contains NaN or infinity")
-    return np.clip(action, -1.0, 1.0) * scale
+    np.clip(action, -1.0, 1.0, out=action)
+    action *= scale
+    return action
 
 
 def action_space(n: int) -> spaces.Box:

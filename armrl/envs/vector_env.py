@@ -22,8 +22,9 @@ class ArmVectorEnv(VectorEnv):
     """``num_envs`` lanes of :class:`~armrl.envs.ArmEnv` on one :class:`~armrl.sim.BatchSim`.
 
     The task, spaces, rewards and events are :class:`~armrl.envs.ArmEnv`'s; a step of all
-    lanes is one call of the batched simulator's compiled kernel, with no Python loop over
-    lanes.  Registered as the vector entry point of ``armrl/TwoLinkReach-v0``, so that
+    lanes is one call of the batched simulator (its compiled kernel on the numba backend),
+    with Python touching only the lanes whose trial ended.  Registered as the vector entry
+    point of ``armrl/TwoLinkReach-v0``, so that
     ``gymnasium.make_vec("armrl/TwoLinkReach-v0", num_envs=N, control=...)`` builds it.
 
     Autoreset
@@ -32,17 +33,18 @@ class ArmVectorEnv(VectorEnv):
     does the same).  With ``NEXT_STEP`` (the default, Gymnasium's) the step after a lane's
     trial ended restarts the lane: it returns the new start with reward 0 and neither
     flag, and ignores that lane's action.  With ``SAME_STEP`` a lane whose trial ends is
-    restarted within the step; ``info["final_obs"]`` ``(B, 2n)`` and ``info["final_info"]``
-    hold what its step ended in, masked by ``info["_final_obs"]``.  SB3's VecEnv
-    (:func:`armrl.sb3.make_vec_env`) uses the latter.
+    restarted within the step; ``info["final_obs"]`` (an object array ``(B,)`` of ``(2n,)``
+    observations, None for the other lanes) and ``info["final_info"]`` hold what its step
+    ended in, masked by ``info["_final_obs"]``, as Gymnasium's ``SyncVectorEnv`` gives them.
+    SB3's VecEnv (:func:`armrl.sb3.make_vec_env`) uses the latter.
 
     Seeding
     -------
-    ``reset(seed=s)`` seeds lane ``i`` with ``s + i`` (a list gives each lane its own seed),
-    as ``SyncVectorEnv`` does: lane ``i`` then follows the same trials as an ``ArmEnv``
-    reset with seed ``s + i`` and given the same actions.  ``options={"reset_mask": m}``
-    restarts only the lanes where ``m`` is true; ``options={"q": (B, n)}`` starts from
-    given angles.
+    ``reset(seed=s)`` seeds lane ``i`` with ``s + i`` (a list gives each lane its own seed,
+    None keeping its generator), as ``SyncVectorEnv`` does: lane ``i`` then follows the
+    same trials as an ``ArmEnv`` reset with seed ``s + i`` and given the same actions.
+    ``options={"reset_mask": m}`` restarts only the lanes where ``m`` is true;
+    ``options={"q": (B, n)}`` starts from given angles.
 
     Info
     ----
@@ -100,18 +102,35 @@ class ArmVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Restart every lane (or those of ``options["reset_mask"]``) at a random start."""
+        """Restart every lane (or those of ``options["reset_mask"]``) at a random start.
+
+        As ``SyncVectorEnv``: ``seed=s`` reseeds lane ``i`` with ``s + i``; a list gives
+        lane ``i`` its entry, where None keeps the lane's generator; only the restarted
+        lanes are reseeded.  The info's masks are the restarted lanes.
+        """
         b = self.num_envs
-        if seed is not None or self._starts is None:
-            seeds = [seed + i for i in range(b)] if isinstance(seed, int) else seed
-            seeds = [None] * b if seeds is None else list(seeds)
-            if len(seeds) != b:
-                raise ValueError(f"seed: need {b} seeds, got {len(seeds)}")
-            self._starts = StartSampler(self.sim, [seeding.np_random(s)[0] for s in seeds])
         options = options or {}
-        mask = np.asarray(options.get("reset_mask", np.ones(b, dtype=bool)), dtype=bool)
-        if mask.shape != (b,):
-            raise ValueError(f"reset_mask must have shape {(b,)}, got {mask.shape}")
+        mask = options.get("reset_mask")
+        if mask is None:
+            mask = np.ones(b, dtype=bool)
+        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (b,)):
+            raise ValueError(f"reset_mask must be a bool array of shape {(b,)}, got {mask!r}")
+        elif not mask.any():
+            raise ValueError("reset_mask: no lane to restart")
+        if isinstance(seed, int):
+            super().reset(seed=seed)
+            seeds = [seed + i for i in range(b)]
+        else:
+            seeds = [None] * b if seed is None else list(seed)
+        if len(seeds) != b:
+            raise ValueError(f"seed: need {b} seeds, got {len(seeds)}")
+        if self._starts is None:  # the first reset: every lane gets a generator
+            rngs = [seeding.np_random(s if mask[i] else None)[0] for i, s in enumerate(seeds)]
+            self._starts = StartSampler(self.sim, rngs)
+        else:
+            for lane in np.flatnonzero(mask):
+                if seeds[lane] is not None:
+                    self._starts.reseed(lane, seeding.np_random(seeds[lane])[0])
         lanes = np.flatnonzero(mask)
         if "q" in options:
             q = np.asarray(options["q"], dtype=float).reshape(b, -1)
@@ -119,7 +138,8 @@ class ArmVectorEnv(VectorEnv):
         else:
             self._starts.reset(lanes)
         self._done[lanes] = False
-        return self._obs(), self._infos(None)
+        infos = self._infos(None, mask)
+        return self._obs(), infos
 
     def step(
         self, actions: np.ndarray
@@ -127,15 +147,18 @@ class ArmVectorEnv(VectorEnv):
         """One control step of every lane: ``actions`` ``(B, n)``, normalised."""
         if self._starts is None:
             raise RuntimeError("step: call reset() first")
-        actions = physical(actions, self.action_scale)
         if self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
             restart = np.flatnonzero(self._done)
+            if restart.size:  # their actions are ignored, as SyncVectorEnv ignores them
+                actions = np.array(actions, dtype=float)
+                actions[restart] = 0.0
+            actions = physical(actions, self.action_scale)
             result = self.sim.step(actions, ~self._done if restart.size else None)
             self._starts.reset(restart)
             self._done = result.terminated | result.truncated
             return (self._obs(), result.reward, result.terminated, result.truncated,
                     self._infos(result))  # fmt: skip
-        result = self.sim.step(actions)
+        result = self.sim.step(physical(actions, self.action_scale))
         done = result.terminated | result.truncated
         infos = self._infos(result)
         if done.any():  # as SyncVectorEnv: the step's obs and info under final_, then a restart
@@ -156,7 +179,16 @@ class ArmVectorEnv(VectorEnv):
                          _final_info=done)  # fmt: skip
         return self._obs(), result.reward, result.terminated, result.truncated, infos
 
-    def _infos(self, result: StepResult | None) -> dict[str, Any]:
+    def _infos(self, result: StepResult | None, mask: np.ndarray | None = None) -> dict:
+        """:func:`~armrl.envs.info.lane_info` with its masks; with ``mask`` (a reset of
+        some lanes) the other lanes' entries are empty, as ``SyncVectorEnv`` leaves them."""
         info = lane_info(self.scene, self.sim, result)
-        every = np.ones(self.num_envs, dtype=bool)
-        return {**info, **{f"_{key}": every for key in info}}
+        if mask is None:
+            mask = np.ones(self.num_envs, dtype=bool)
+        elif not mask.all():
+            info["end_effector"][~mask] = 0.0
+            info["steps"][~mask] = 0
+        return {**info, **{f"_{key}": mask for key in info}}
+
+    def close(self, **kwargs: Any) -> None:
+        """Nothing to release: the lanes live in this process."""

@@ -140,6 +140,7 @@ class BatchSim:
         self.end_q = np.zeros((batch, self.n))
         self._ddq = np.zeros((batch, self.n))
         self._tau = np.zeros((batch, self.n))
+        self._fr = np.empty((self.n, 5))  # the planar frames of one lane, scratch of tip()
         cfg = scene.config
         self._limit = (
             scene.arm.effort if mode == "torque" else np.full(self.n, cfg.sim.max_position_change)
@@ -201,8 +202,9 @@ class BatchSim:
         if self.stepper is None:
             return self.end_effector()
         offset = np.empty((self.batch, 2))
-        goal_offsets(self.q, self.stepper.arrays, np.empty((self.n, 5)), offset)
-        return offset + self.scene.goal
+        goal_offsets(self.q, self.stepper.arrays, self._fr, offset)
+        offset += self.scene.goal
+        return offset
 
     def in_collision(self, q: np.ndarray) -> np.ndarray:
         """Which configurations ``(K, n)`` touch an obstacle or lie outside the limits."""
@@ -244,12 +246,12 @@ class BatchSim:
                 raise ValueError(
                     f"action must have shape {(self.batch, self.n)}, got {action.shape}"
                 )
-            out = self.stepper.step(self.q, self.dq, self.steps, action, active)
-            result = StepResult(**out._asdict())
+            result = StepResult(*self.stepper.step(self.q, self.dq, self.steps, action, active))
         else:
             result = self._step_reference(action, active)
         ended = result.terminated | result.truncated
-        self.end_q[ended] = self.q[ended]
+        if ended.any():
+            self.end_q[ended] = self.q[ended]
         return result
 
     def _step_reference(self, action: np.ndarray, active: np.ndarray | None) -> StepResult:

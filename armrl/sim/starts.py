@@ -101,6 +101,11 @@ class StartSampler:
         self.sim.set_state(lanes, self._buf[lanes, self._pos[lanes]])
         self._pos[lanes] += 1
 
+    def reseed(self, lane: int, rng: np.random.Generator) -> None:
+        """Give ``lane`` a new generator: its next start is the new generator's first."""
+        self.rngs[lane] = rng
+        self._pos[lane] = self.block
+
     def buffers(self) -> tuple[np.ndarray, np.ndarray]:
         """``(starts, position)``: the drawn starts ``(B, block, n)`` and each lane's next
         unused one ``(B,)``, shared, not copied.  The kernels of :mod:`armrl.train.fused` take

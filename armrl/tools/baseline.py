@@ -6,15 +6,22 @@ A baseline run directory holds the files of an ``armrl train`` run, so that
 ``config.toml``
     The :class:`BaselineConfig`.
 ``metrics.csv``
-    One row per seed per 5000 trials (:data:`~armrl.train.trainer.METRIC_COLUMNS`, then
-    ``env_steps`` and ``wall_seconds``: where training stood when the block ended).
+    One row per seed per 5000 trials (``trials``; :data:`~armrl.train.trainer.METRIC_COLUMNS`,
+    then ``env_steps`` and ``wall_seconds``: where training stood when the row's last trial
+    ended), written as the rows come.  ``v_start`` is the critic's value (PPO's ``V``, SAC's
+    and TD3's ``min Q(s, pi(s))``) of the starts of the trials that began during the row,
+    taken by the model as it is when the row ends; a CMAC run's is its critic at each start
+    as the trial begins.
 ``summary.json``
     Each seed's last block, the hyperparameters as SB3 got them, wall time and rates.
 ``model-seed<K>.zip``
     SB3's saved model of each seed (not committed with the docs' runs: weights).
 
 Each seed trains its own model on :func:`armrl.sb3.make_vec_env` of ``lanes`` lanes; SB3
-trains one model per process, so the seeds run one after another.
+trains one model per process, so the seeds run one after another.  SB3's settings are per
+VecEnv step: with ``lanes`` lanes PPO's rollout is ``lanes * n_steps`` env steps, and SAC
+and TD3 take one gradient step per ``lanes`` env steps.  One lane is SB3's own default and
+RL-Zoo's for Reacher.
 """
 
 from __future__ import annotations
@@ -77,7 +84,9 @@ class BaselineConfig:
     trials: int = field(5000, ge=1, doc="trials per metrics.csv row")
     threads: int = field(1, ge=1, le=64, doc="torch threads")
     scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
-    max_torque: float | None = field(None, gt=0.0, doc="Nm of a torque action of 1")
+    max_torque: float | None = field(
+        None, gt=0.0, doc="Nm of a torque action of 1 (default the scene's; written resolved)"
+    )
 
     @property
     def experiment(self) -> str:
@@ -126,8 +135,8 @@ class Tally:
     the row needs starts the next row with the rest).
     """
 
-    def __init__(self, config: BaselineConfig, seed: int, started: float) -> None:
-        self.config, self.seed, self.started = config, seed, started
+    def __init__(self, config: BaselineConfig, seed: int, started: float, on_row=None) -> None:
+        self.config, self.seed, self.started, self.on_row = config, seed, started, on_row
         self.rows: list[dict[str, Any]] = []
         self.starts: list[np.ndarray] = []
         self._new()
@@ -173,6 +182,8 @@ class Tally:
         )
         self.starts = []
         self._new()
+        if self.on_row is not None:
+            self.on_row(self.rows)
 
 
 def start_values(model, obs: np.ndarray) -> np.ndarray:
@@ -213,6 +224,11 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     from armrl.sb3 import make_vec_env
 
     torch.set_num_threads(config.threads)
+    if config.control == "torque" and config.max_torque is None:  # evaluation uses the same
+        from armrl.envs.spaces import action_scale
+
+        torque = float(action_scale(_scene(config), "torque").max())
+        config = dataclasses.replace(config, max_torque=torque)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_open(out / "config.toml", "w") as fh:
@@ -227,9 +243,12 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
                            control=config.control, max_torque=config.max_torque)  # fmt: skip
         model = cls("MlpPolicy", env, seed=seed, verbose=0, **sb3_kwargs(config))
         started = time.perf_counter()
-        tally = Tally(config, seed, started)
+        # metrics.csv grows row by row: the seeds before, then this one's rows so far
+        write = functools.partial(lambda done, mine: _write_metrics(out, done + mine), list(rows))
+        tally = Tally(config, seed, started, on_row=write)
         model.learn(config.steps, callback=_callback(tally, functools.partial(start_values, model)))
         wall = time.perf_counter() - started
+        steps = int(model.num_timesteps)  # PPO ends on whole rollouts: maybe past config.steps
         model.save(out / f"model-seed{seed}.zip")
         rows += tally.rows
         _write_metrics(out, rows)
@@ -238,12 +257,13 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
             "final": {key: last.get(key) for key in ("successes", "mean_steps", "collisions",
                                                      "joint_limits", "timeouts", "blowups")},
             "wall_seconds": round(wall, 3),
-            "env_steps_per_second": round(config.steps / wall, 1),
+            "env_steps": steps,
+            "env_steps_per_second": round(steps / wall, 1),
             "trials": sum(r["trials"] for r in tally.rows),
         }  # fmt: skip
         log(f"seed {seed}: {len(tally.rows)} rows of {config.trials} trials, last "
             f"{last.get('successes')} successes, {wall:.0f} s "
-            f"({config.steps / wall:.0f} env steps/s)")  # fmt: skip
+            f"({steps / wall:.0f} env steps/s)")  # fmt: skip
     summary = {
         "experiment": config.experiment,
         "algorithm": config.algorithm,
@@ -273,11 +293,13 @@ def _write_metrics(out: Path, rows: list[dict]) -> None:
 def evaluate_baseline(
     run: Path, trials: int, greedy: bool, seed: int = 12345, lanes: int = 50
 ) -> dict[str, np.ndarray]:
-    """Each seed's saved model for ``trials`` trials without learning, as
-    :func:`armrl.train.trainer.evaluate` runs a CMAC run: per-seed arrays ``successes``,
-    ``collisions``, ``joint_limits``, ``timeouts``, ``blowups``, ``steps`` and
-    ``mean_steps``.  ``greedy`` takes the policy's deterministic action; the starts come
-    from ``lanes`` lanes seeded ``seed + lane`` (each ends ``trials / lanes`` trials)."""
+    """Each seed's saved model for ``trials`` trials without learning: per-seed arrays
+    ``successes``, ``collisions``, ``joint_limits``, ``timeouts``, ``blowups``, ``steps``
+    and ``mean_steps``, as :func:`armrl.train.trainer.evaluate` gives them for a CMAC run.
+    ``greedy`` takes the policy's deterministic action (TD3's policy is deterministic
+    either way).  The starts come from ``lanes`` lanes seeded ``seed + lane``, each ending
+    ``trials / lanes`` trials: the same distribution as a CMAC run's evaluation, not the
+    same starts."""
     import stable_baselines3
 
     from armrl.sb3 import ArmVecEnv

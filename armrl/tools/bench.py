@@ -40,7 +40,11 @@ What is measured (all in this process, on this machine)
    given as a ratio to the numba and to the Pinocchio backend on the cylinder arm in
    the same run: what a mesh arm costs.  Skipped, saying so, for a scene whose arm
    names meshes or has no collision cylinder.
-5. **Ratios** of every training and simulator rate to the peers', the issue's targets
+5. **The Gymnasium interface** (:mod:`armrl.tools.bench_envs`): the native vector env of 256
+   lanes against ``BatchSim.step`` of the same lanes, SB3's VecEnv of them,
+   ``SyncVectorEnv`` of 256 ``ArmEnv`` and of 8 ``Reacher-v5``; one ``ArmEnv`` against
+   ``Reacher-v5``; with the issue's targets.
+6. **Ratios** of every training and simulator rate to the peers', the issue's targets
    (training with 32 lanes >= 10x Reacher, with 1 lane >= 1x Reacher; simulator with
    256 arms >= 2x PyBullet's single-arm rate) and the memory per agent against
    Table 1 (672K for AHC, 2048K for Q, read as KiB).
@@ -71,6 +75,7 @@ from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
 from armrl.model.urdfgen import write_mesh_collision
 from armrl.sim import BACKENDS, BatchSim, StartSampler
+from armrl.tools import bench_envs
 from armrl.train.loop import STEPS, step_loop
 from armrl.train.presets import EXPERIMENTS, preset
 from armrl.train.session import PROGRESS_STEPS
@@ -348,7 +353,8 @@ def run_bench(
         ``machine``, ``settings``, ``simulator``, ``training`` and ``peers`` (rates),
         ``mesh`` (the Pinocchio fallback on the mesh arm: what it steps and its rows, each
         with its ratios to the cylinder arm's backends; or ``skipped``), ``ratios`` (every
-        armrl rate over every peer's), ``targets`` and ``memory``.
+        armrl rate over every peer's), ``interface`` (:func:`armrl.tools.bench_envs.result`),
+        ``targets`` and ``memory``.
     """
     seconds = seconds if seconds is not None else (0.15 if quick else 1.0)
     rounds = rounds if rounds is not None else (1 if quick else 3)
@@ -373,6 +379,8 @@ def run_bench(
         except Exception as exc:  # a peer that is not installed or fails to start
             peers[name] = {"skipped": f"{type(exc).__name__}: {exc}"}
             log(f"{name}: skipped ({type(exc).__name__}: {exc})")
+    env_cases, env_skipped = bench_envs.cases(scene, log)
+    cases += env_cases
     for case in cases:  # warm-up: numba compilation, caches, first allocations
         _rate(case, min(seconds, 0.1))
     best: dict[str, float] = {}
@@ -421,7 +429,9 @@ def run_bench(
         "mesh": mesh,
     }
     result["ratios"] = ratios(result)
-    result["targets"] = targets(result)
+    reacher = peers.get("reacher", {}).get("rate")
+    result["interface"] = bench_envs.result(env_cases, best, env_skipped, reacher)
+    result["targets"] = targets(result) + result["interface"]["targets"]
     result["memory"] = memory(scene)
     return result
 
@@ -559,6 +569,8 @@ def format_table(result: dict) -> str:
     for name, p in peers.items():
         if "skipped" in p:
             lines.append(f"  {name}: skipped ({p['skipped']})")
+    if "interface" in result:
+        lines += bench_envs.format_lines(result["interface"])
     lines += ["", "Targets"]
     for t in result["targets"]:
         if t["ratio"] is None:
