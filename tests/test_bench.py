@@ -17,7 +17,7 @@ import pytest
 
 from armrl.cli import main
 from armrl.sim import BACKENDS
-from armrl.tools import bench
+from armrl.tools import bench, bench_envs
 from armrl.train.presets import EXPERIMENTS
 from armrl.train.session import PROGRESS_STEPS
 
@@ -96,11 +96,29 @@ def test_ratios_are_the_quotients_of_the_rates(result):
                 assert ratio is None
             else:
                 assert ratio == pytest.approx(rates[key] / peer["rate"], rel=1e-12)
-    assert len(result["targets"]) == len(bench.TARGETS)
-    for target in result["targets"]:
+    assert len(result["targets"]) == len(bench.TARGETS) + len(bench_envs.TARGETS)
+    for target in result["targets"][: len(bench.TARGETS)]:
         ratio = result["ratios"][target["key"]][target["peer"]]
         assert target["ratio"] == ratio
         assert target["met"] == (None if ratio is None else ratio >= target["minimum"])
+
+
+def test_the_interface_ratios_are_the_quotients_of_its_rates(result):
+    interface = result["interface"]
+    rates = {k: v["rate"] for k, v in interface["rates"].items() if "rate" in v}
+    assert {"vector_env_256", "batchsim_256", "sync_arm_env_256", "arm_env"} <= set(rates)
+    assert all(rate > 0 for rate in rates.values())
+    rates["reacher"] = result["peers"]["reacher"].get("rate")
+    for target in result["targets"][len(bench.TARGETS) :]:
+        top, bottom = rates.get(target["key"]), rates.get(target["peer"])
+        if top is None or bottom is None:
+            assert target["ratio"] is None and target["met"] is None
+        else:
+            assert target["ratio"] == pytest.approx(top / bottom, rel=1e-12)
+            assert target["met"] == (target["ratio"] >= target["minimum"])
+    for key, ratio in interface["vector_env_over"].items():
+        assert ratio == pytest.approx(rates["vector_env_256"] / rates[key], rel=1e-12)
+    assert "Gymnasium interface" in bench.format_table(result)
 
 
 def test_mesh_fallback_rows(result):
