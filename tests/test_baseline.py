@@ -49,6 +49,16 @@ def test_baseline_writes_run_files_that_evaluate_reads(tmp_path, capsys):
     assert main(["evaluate", str(out), "--trials", "40"]) == 0
     text = capsys.readouterr().out
     assert "ppo-pos: 2 SB3 model(s), 40 trials each" in text and "greedy" in text
+    # armrl compare reads it beside a CMAC run, and evaluates both greedily
+    cmac = tmp_path / "cmac"
+    assert main(["train", "q-pos", "--cycles", "2", "--trials", "200", "--seeds", "2",
+                 "--out", str(cmac)]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["compare", str(cmac), str(out), "--out", str(tmp_path / "cmp"),
+                 "--greedy-trials", "20"]) == 0  # fmt: skip
+    text = (tmp_path / "cmp" / "compare.md").read_text()
+    assert "| q-pos | 2 |" in text and "| ppo-pos | 2 |" in text
+    assert (tmp_path / "cmp" / "compare.png").stat().st_size > 10_000
     # a second run into the same folder needs --force, and --force replaces it
     assert main(args) == 2
     assert main([*args, "--force", "--seeds", "1"]) == 0

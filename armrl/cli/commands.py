@@ -147,6 +147,31 @@ def cmd_baseline(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    """``armrl compare``: runs side by side (:mod:`armrl.tools.compare`)."""
+    from armrl.tools import compare
+    from armrl.train.runs import read_metrics
+
+    out = check_output(args.out, "--out", folder=True)
+    runs = []
+    for run in map(Path, args.runs):
+        if not (run / "summary.json").is_file():
+            raise ConfigError(f"{run}: not a finished run (no summary.json)")
+        read_metrics(run)
+        runs.append(compare.curves(run))
+    out.mkdir(parents=True, exist_ok=True)
+    evaluations = {}
+    if args.greedy_trials:
+        for c in runs:
+            evaluations[c["run"]] = compare.greedy(Path(c["run"]), args.greedy_trials)
+    text = compare.table(runs, evaluations)
+    (out / "compare.md").write_text(text + "\n")
+    compare.figure(runs, out / "compare.png", args.title)
+    print(text)
+    print(f"wrote {out / 'compare.md'} and {out / 'compare.png'}")
+    return 0
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``armrl reproduce``: Table 2 and Figures 2-4 (:mod:`armrl.tools.reproduce`), or with
     ``--links`` a reproduction per arm (:mod:`armrl.tools.links`)."""

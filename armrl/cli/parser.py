@@ -223,6 +223,24 @@ def _baseline(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace a run in --out")
     p.set_defaults(func=commands.cmd_baseline)
 
+    p = _parser(
+        sub,
+        "compare",
+        "runs of armrl train and armrl baseline side by side",
+        description="Write compare.md (the last row, rates, greedy evaluation) and "
+        "compare.png (successes against env steps and wall time) for the runs given.",
+    )
+    p.add_argument("runs", nargs="+", help="run directories of armrl train or armrl baseline")
+    p.add_argument("--out", required=True, help="folder for compare.md and compare.png")
+    p.add_argument(
+        "--greedy-trials",
+        type=integer(0),
+        default=1000,
+        help="greedy evaluation trials per seed (0: none; baselines need their models)",
+    )
+    p.add_argument("--title", default="", help="the figure's title")
+    p.set_defaults(func=commands.cmd_compare)
+
 
 def _crosscheck(sub) -> None:
     from armrl.tools.crosscheck import Tolerances

@@ -1,0 +1,123 @@
+"""``armrl compare``: runs of ``armrl train`` and ``armrl baseline`` side by side.
+
+For each run: successes per 1000 trials (training, with exploration) against env steps
+and against wall time per seed, in one figure, and a table of the last row, the greedy
+evaluation (optional, :func:`armrl.train.trainer.evaluate` or
+:func:`armrl.tools.baseline.evaluate_baseline`) and the rates.
+
+Env steps are control steps of the task, whoever takes them.  Wall time is per seed: a
+baseline trains its seeds one after another, so a seed's is its own; a CMAC run trains
+its seeds as lanes of one process on one core, so a seed's share is the run's wall time
+over its seeds, spread over its rows in proportion to their steps (the rate of a CMAC run
+is steady; its ``summary.json`` gives only the whole).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from armrl.tools.baseline import evaluate_baseline, is_baseline, read_baseline
+from armrl.train.runs import load_run, read_config, read_metrics
+from armrl.train.trainer import evaluate
+
+
+def curves(run: Path) -> dict:
+    """``name``, and per seed arrays ``env_steps``, ``wall``, ``successes`` (per 1000
+    trials of each row) and ``mean_steps``, of one run directory."""
+    rows = read_metrics(run)
+    summary = json.loads((run / "summary.json").read_text())
+    baseline = is_baseline(run)
+    name = read_baseline(run).experiment if baseline else read_config(run).experiment
+    seeds: dict[int, dict[str, np.ndarray]] = {}
+    for seed in sorted({int(r["seed"]) for r in rows}):
+        mine = [r for r in rows if int(r["seed"]) == seed]
+        steps = np.cumsum([r["steps"] for r in mine], dtype=float)
+        if baseline:
+            env_steps = np.array([r["env_steps"] for r in mine], dtype=float)
+            wall = np.array([r["wall_seconds"] for r in mine], dtype=float)
+        else:
+            env_steps = steps
+            share = summary["wall_seconds"] / len(summary["seeds"])
+            wall = share * steps / (summary["total_steps"] / len(summary["seeds"]))
+        seeds[seed] = {
+            "env_steps": env_steps,
+            "wall": wall,
+            "successes": np.array([1000 * r["successes"] / r["trials"] for r in mine]),
+            "mean_steps": np.array([r["mean_steps"] for r in mine]),
+        }
+    return {"name": name, "baseline": baseline, "seeds": seeds, "run": str(run)}
+
+
+def greedy(run: Path, trials: int = 1000) -> dict[str, np.ndarray]:
+    """The greedy evaluation of a run's learners: per-seed ``successes`` and
+    ``mean_steps``."""
+    if is_baseline(run):
+        return evaluate_baseline(run, trials, greedy=True)
+    config, scene, agent = load_run(run)
+    return evaluate(scene, agent, config.control, trials, greedy=True)
+
+
+def table(runs: list[dict], evaluations: dict[str, dict] | None = None) -> str:
+    """A markdown table: per run its last row's training successes and steps (mean over
+    seeds, lowest-highest seed), env steps and wall time per seed, env steps per second,
+    and the greedy evaluation where given."""
+    head = ("| run | seeds | env steps per seed | successes per 1000 (training, last row) "
+            "| steps per trial | wall time per seed | env steps/s per seed | greedy successes "
+            "| greedy steps |")  # fmt: skip
+    lines = [head, "|" + "---|" * 9]
+    for c in runs:
+        last = [s for s in c["seeds"].values() if len(s["successes"])]
+        succ = np.array([s["successes"][-1] for s in last])
+        steps = np.mean([s["env_steps"][-1] for s in last])
+        wall = np.mean([s["wall"][-1] for s in last])
+        g = (evaluations or {}).get(c["run"])
+        greedy_cells = "– | –"
+        if g is not None:
+            gs = g["successes"]
+            greedy_cells = (
+                f"{gs.mean():.1f} ({gs.min():.0f}–{gs.max():.0f}) | {g['mean_steps'].mean():.2f}"
+            )
+        lines.append(
+            f"| {c['name']} | {len(last)} | {steps:,.0f} | {succ.mean():.1f} "
+            f"({succ.min():.0f}–{succ.max():.0f}) | "
+            f"{np.mean([s['mean_steps'][-1] for s in last]):.2f} | {wall:,.0f} s | "
+            f"{steps / wall:,.0f} | {greedy_cells} |"
+        )
+    return "\n".join(lines)
+
+
+def figure(runs: list[dict], path: Path, title: str = "") -> None:
+    """Successes per 1000 trials against env steps (left) and wall time per seed (right,
+    logarithmic): each run's mean over its seeds, its seeds' range shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
+    for c in runs:
+        seeds = [s for s in c["seeds"].values() if len(s["successes"])]
+        n = min(len(s["successes"]) for s in seeds)
+        succ = np.array([s["successes"][:n] for s in seeds])
+        style = "--" if c["baseline"] else "-"
+        for ax, key in zip(axes, ("env_steps", "wall"), strict=True):
+            x = np.mean([s[key][:n] for s in seeds], axis=0)
+            (line,) = ax.plot(x, succ.mean(axis=0), style, label=c["name"])
+            ax.fill_between(x, succ.min(axis=0), succ.max(axis=0), alpha=0.15,
+                            color=line.get_color())  # fmt: skip
+    axes[0].set_xlabel("env steps per seed")
+    axes[1].set_xlabel("wall time per seed (s, one core)")
+    axes[1].set_xscale("log")
+    axes[0].set_ylabel("successes per 1000 trials (training)")
+    axes[0].legend(fontsize=8, loc="lower right")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.set_ylim(0, 1000)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
