@@ -26,7 +26,6 @@ RL-Zoo's for Reacher.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
 import json
@@ -41,6 +40,7 @@ from armrl.config import SEED_MAX, field, from_table, read_toml, to_table
 from armrl.errors import ConfigError
 from armrl.sim.events import COLLISION, EVENT_NAMES, JOINT_LIMIT
 from armrl.train.checkpoint import atomic_open
+from armrl.train.runs import write_metrics
 from armrl.train.trainer import METRIC_COLUMNS
 
 ALGORITHMS = ("sac", "ppo", "td3")
@@ -281,13 +281,7 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
 
 
 def _write_metrics(out: Path, rows: list[dict]) -> None:
-    with atomic_open(out / "metrics.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow(
-                {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
-            )
+    write_metrics(out, rows, COLUMNS)
 
 
 def evaluate_baseline(

@@ -90,10 +90,10 @@ def read_config(run: Path) -> TrainConfig:
         raise ConfigError(f"{path}: {exc}") from None
 
 
-def write_metrics(out: Path, rows: list[dict]) -> None:
-    """Write ``metrics.csv`` atomically."""
+def write_metrics(out: Path, rows: list[dict], columns: tuple[str, ...] = METRIC_COLUMNS) -> None:
+    """Write ``metrics.csv`` atomically (``columns``: a baseline's add its own)."""
     with atomic_open(out / "metrics.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS)
+        writer = csv.DictWriter(fh, fieldnames=columns)
         writer.writeheader()
         for row in rows:
             writer.writerow(
