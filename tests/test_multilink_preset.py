@@ -88,3 +88,19 @@ def test_a_bad_preset_names_the_key():
         preset("q-pos", preset="many-links")
     with pytest.raises(ConfigError, match="preset"):
         config_from_table({"preset": "many-links"}, "q-pos")
+
+
+def test_the_short_paths_preset_is_named_recorded_and_only_for_position(tmp_path):
+    """armrl's short-paths preset (docs/baselines.md): gamma 0.9, and for AHC-POS 16
+    tilings at beta 0.001; the paper's presets stay as they are."""
+    ahc = preset("ahc-pos", preset="short-paths")
+    assert (ahc.agent.gamma, ahc.agent.beta, ahc.agent.cmac.tilings) == (0.9, 0.001, 16)
+    q = preset("q-pos", preset="short-paths")
+    assert (q.agent.gamma, q.agent.cmac.tilings) == (0.9, 8)
+    paper = preset("ahc-pos")
+    assert (paper.preset, paper.agent.gamma, paper.agent.beta) == ("paper", 0.95, 0.0005)
+    write_config(tmp_path, ahc)
+    assert read_config(tmp_path) == ahc
+    for experiment in ("ahc-tor", "q-tor"):
+        with pytest.raises(ConfigError, match="preset: short-paths .* position"):
+            preset(experiment, preset="short-paths")

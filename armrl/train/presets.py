@@ -53,7 +53,16 @@ MULTI_LINK = {
     "q-pos": {},
     "q-tor": {},
 }
-PRESETS = ("auto", "paper", "multi-link")
+# armrl's preset for shorter greedy paths in position control (``preset = "short-paths"``),
+# measured on the paper's arm over its paper budget, 4 seeds (docs/baselines.md): gamma 0.9
+# (the goal's discount then outweighs a slow, safe arrival) and, for AHC-POS, 16 tilings
+# at the same step per weight as 8 with 0.0005 (beta 0.001).  AHC-POS: 6.81 greedy steps
+# per trial at 998.5 successes of 1000, against 9.03 at 998.5 with the paper preset.
+SHORT_PATHS = {
+    "ahc-pos": {"gamma": 0.9, "beta": 0.001, "tilings": 16},
+    "q-pos": {"gamma": 0.9},
+}
+PRESETS = ("auto", "paper", "multi-link", "short-paths")
 CONTROL = {"ahc-pos": "position", "ahc-tor": "torque", "q-pos": "position", "q-tor": "torque"}
 
 
@@ -67,7 +76,9 @@ class TrainConfig:
         choices=PRESETS,
         doc="the paper's preset (paper) or armrl's for arms of three or more links "
         "(multi-link: more tilings; for AHC gamma 0.98, and beta 0.001 for AHC-POS); "
-        "auto picks by the arm's joints, and the run records which",
+        "auto picks by the arm's joints, and the run records which; short-paths: armrl's "
+        "for shorter greedy trials in position control (gamma 0.9; AHC-POS also 16 tilings, "
+        "beta 0.001)",
     )
     control: str = field("position", choices=("position", "torque"))
     cycles: int = field(10, ge=1, doc="training cycles")
@@ -154,6 +165,15 @@ def preset(experiment: str, table1: bool = False, **overrides) -> TrainConfig:
     if not table1:
         values.update(DEVIATIONS.get(experiment, {}))
     cmac = None
+    if choice == "short-paths":
+        if experiment not in SHORT_PATHS:
+            raise ConfigError(
+                f"preset: short-paths is armrl's for the position experiments "
+                f"({', '.join(SHORT_PATHS)}), got {experiment!r}"
+            )
+        values.update(SHORT_PATHS[experiment])
+        tilings = values.pop("tilings", None)
+        cmac = CMACConfig(tilings=tilings) if tilings else None
     if choice == "multi-link":
         values.update(MULTI_LINK[experiment])
         joints = arm_joints(scene, urdf, tuple(overrides.get("package_dirs", ())))
