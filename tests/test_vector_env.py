@@ -292,3 +292,29 @@ def test_next_step_ignores_a_restarting_lanes_nan_action():
     env.step(np.array([[np.nan, np.nan], [0.0, 0.0]]))  # lane 0 restarts: not looked at
     with pytest.raises(ValueError, match="NaN"):
         env.step(np.array([[np.nan, 0.0], [0.0, 0.0]]))
+
+
+def test_gymnasiums_checks_on_the_vector_env():
+    """What gymnasium.utils.env_checker.check_env checks of an Env, on the vector env:
+    seeded determinism of reset and step, fresh (not reused) returned arrays, the reset
+    return type, and every observation inside the batched space."""
+    from gymnasium.utils.env_checker import data_equivalence
+    from gymnasium.utils.passive_env_checker import check_action_space, check_observation_space
+
+    env = armrl.ArmVectorEnv(4)
+    check_observation_space(env.single_observation_space)
+    check_action_space(env.single_action_space)
+    actions = np.random.default_rng(2).uniform(-1, 1, (30, 4, 2))
+    runs = []
+    for _ in range(2):
+        obs, info = env.reset(seed=123)
+        assert isinstance(obs, np.ndarray) and isinstance(info, dict)
+        trace = [(obs, info)]
+        for a in actions:
+            trace.append(env.step(a))
+            assert env.observation_space.contains(trace[-1][0])
+        runs.append(trace)
+    assert data_equivalence(runs[0], runs[1], exact=True)
+    first, second = runs[0][1], runs[0][2]
+    for x, y in zip(first[:4], second[:4], strict=True):
+        assert not np.shares_memory(x, y)
