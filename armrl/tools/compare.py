@@ -1,8 +1,8 @@
 """``armrl compare``: runs of ``armrl train`` and ``armrl baseline`` side by side.
 
-For each run: successes per 1000 trials (training, with exploration) against env steps
-and against wall time per seed, in one figure, and a table of the last row, the greedy
-evaluation (optional, :func:`armrl.train.trainer.evaluate` or
+For each run: successes per 1000 trials and steps per trial (training, with exploration)
+against env steps and against wall time per seed, in one figure, and a table of the last
+row, the greedy evaluation (optional, :func:`armrl.train.trainer.evaluate` or
 :func:`armrl.tools.baseline.evaluate_baseline`) and the rates.
 
 Env steps are control steps of the task, whoever takes them.  Wall time is per seed: a
@@ -90,32 +90,37 @@ def table(runs: list[dict], evaluations: dict[str, dict] | None = None) -> str:
 
 
 def figure(runs: list[dict], path: Path, title: str = "") -> None:
-    """Successes per 1000 trials against env steps (left) and wall time per seed (right,
-    logarithmic): each run's mean over its seeds, its seeds' range shaded."""
+    """Successes per 1000 trials (top) and steps per trial (bottom), in training, against
+    env steps (left) and wall time per seed (right, logarithmic): each run's mean over its
+    seeds, the range of its seeds shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8), sharex="col", sharey="row")
     for c in runs:
         seeds = [s for s in c["seeds"].values() if len(s["successes"])]
         n = min(len(s["successes"]) for s in seeds)
-        succ = np.array([s["successes"][:n] for s in seeds])
         style = "--" if c["baseline"] else "-"
-        for ax, key in zip(axes, ("env_steps", "wall"), strict=True):
-            x = np.mean([s[key][:n] for s in seeds], axis=0)
-            (line,) = ax.plot(x, succ.mean(axis=0), style, label=c["name"])
-            ax.fill_between(x, succ.min(axis=0), succ.max(axis=0), alpha=0.15,
-                            color=line.get_color())  # fmt: skip
-    axes[0].set_xlabel("env steps per seed")
-    axes[1].set_xlabel("wall time per seed (s, one core)")
-    axes[1].set_xscale("log")
-    axes[0].set_ylabel("successes per 1000 trials (training)")
-    axes[0].legend(fontsize=8, loc="lower right")
-    for ax in axes:
+        for row, key in enumerate(("successes", "mean_steps")):
+            y = np.array([s[key][:n] for s in seeds])
+            for col, xkey in enumerate(("env_steps", "wall")):
+                ax = axes[row, col]
+                x = np.mean([s[xkey][:n] for s in seeds], axis=0)
+                (line,) = ax.plot(x, y.mean(axis=0), style, label=c["name"])
+                ax.fill_between(x, y.min(axis=0), y.max(axis=0), alpha=0.15,
+                                color=line.get_color())  # fmt: skip
+    axes[1, 0].set_xlabel("env steps per seed")
+    axes[1, 1].set_xlabel("wall time per seed (s, one core)")
+    axes[0, 1].set_xscale("log")
+    axes[0, 0].set_ylabel("successes per 1000 trials (training)")
+    axes[1, 0].set_ylabel("steps per trial (training)")
+    axes[0, 0].set_ylim(0, 1000)
+    axes[1, 0].set_ylim(bottom=0)
+    axes[0, 0].legend(fontsize=8, loc="lower right")
+    for ax in axes.ravel():
         ax.grid(alpha=0.3)
-        ax.set_ylim(0, 1000)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
