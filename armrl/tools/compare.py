@@ -108,7 +108,7 @@ def figure(runs: list[dict], path: Path, title: str = "") -> None:
             for col, xkey in enumerate(("env_steps", "wall")):
                 ax = axes[row, col]
                 x = np.mean([s[xkey][:n] for s in seeds], axis=0)
-                (line,) = ax.plot(x, y.mean(axis=0), style, label=c["name"])
+                (line,) = ax.plot(x, y.mean(axis=0), style, marker="o", ms=3, label=c["name"])
                 ax.fill_between(x, y.min(axis=0), y.max(axis=0), alpha=0.15,
                                 color=line.get_color())  # fmt: skip
     axes[1, 0].set_xlabel("env steps per seed")
