@@ -54,6 +54,7 @@ from armrl.sim.events import (
 )
 from armrl.sim.planar import PlanarStepper
 from armrl.sim.step import SimArrays, goal_offsets
+from armrl.sim.threads import resolve
 
 BACKENDS = ("numba", "pinocchio")
 
@@ -92,7 +93,11 @@ class BatchSim:
     mode
         ``"torque"`` or ``"position"``.
     threads
-        Threads for Pinocchio's parallel ABA and collision checks.
+        Threads the lanes are split over (0, the default: every core; 1: one): the
+        compiled backend's control steps (:mod:`armrl.sim.threads`; a batch gets one thread
+        per 32 lanes at most) and the fused training loop of :mod:`armrl.train.fused` (one
+        per 4), or Pinocchio's parallel ABA and collision checks.  Results are the same
+        for any number.
     backend
         ``"numba"``: :meth:`step` runs the compiled planar kernel of :mod:`armrl.sim.planar`
         (:class:`~armrl.errors.PlanarModelError` if the arm's collision geometry is not
@@ -122,7 +127,7 @@ class BatchSim:
         scene: Scene,
         batch: int = 1,
         mode: str = "torque",
-        threads: int = 1,
+        threads: int = 0,
         backend: str = "auto",
     ) -> None:
         if backend not in ("auto", *BACKENDS):
@@ -131,8 +136,9 @@ class BatchSim:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
-        self.scene, self.arm, self.mode, self.threads = scene, scene.arm, mode, threads
-        self.checker = scene.checker(threads)
+        self.scene, self.arm, self.mode = scene, scene.arm, mode
+        self.threads = resolve(threads)
+        self.checker = scene.checker(self.threads)
         self.batch, self.n = batch, scene.arm.n_joints
         self.q = np.zeros((batch, self.n))
         self.dq = np.zeros((batch, self.n))
@@ -246,7 +252,8 @@ class BatchSim:
                 raise ValueError(
                     f"action must have shape {(self.batch, self.n)}, got {action.shape}"
                 )
-            result = StepResult(*self.stepper.step(self.q, self.dq, self.steps, action, active))
+            out = self.stepper.step(self.q, self.dq, self.steps, action, active, self.threads)
+            result = StepResult(*out)
         else:
             result = self._step_reference(action, active)
         ended = result.terminated | result.truncated

@@ -38,6 +38,7 @@ contacts) and :mod:`armrl.sim.step` (the control step).
 
 from __future__ import annotations
 
+import functools
 import weakref
 from dataclasses import dataclass
 
@@ -78,7 +79,20 @@ from armrl.sim.kernels import (
     O_SIN,
 )
 from armrl.sim.laws import reward_law
-from armrl.sim.step import StepArrays, StepParams, control_step, step_outputs, workspace
+from armrl.sim.step import (
+    StepArrays,
+    StepOutputs,
+    StepParams,
+    check_actions,
+    control_step,
+    step_outputs,
+    workspace,
+)
+from armrl.sim.threads import lane_ranges, run_all
+
+# lanes per thread below which a control step keeps them on fewer threads: a hand-over
+# costs about what 32 lanes' steps do (docs/performance.md)
+MIN_LANES_PER_THREAD = 32
 
 _PLANE_TOL = 1e-9
 
@@ -414,6 +428,7 @@ class PlanarStepper:
             obs=self.checker.obs,
         )
         self.ws = workspace(n)
+        self._thread_ws: list = []  # the workspaces of the other threads, made as needed
 
     def screen_starts(self, q: np.ndarray, goal: np.ndarray, far: float, band: float):
         """:func:`armrl.sim.kernels.screen_starts` of a C-contiguous ``(B, n)`` batch:
@@ -431,9 +446,12 @@ class PlanarStepper:
         steps: np.ndarray,
         action: np.ndarray,
         active: np.ndarray | None = None,
+        threads: int = 1,
     ):
         """One control step of every lane (of those where ``active`` ``(B,)`` is true), in
-        place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``.
+        place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``, the lanes split over up to
+        ``threads`` threads (0: every core; :data:`MIN_LANES_PER_THREAD` lanes at least
+        per thread), with the same results as on one.
 
         ``action`` ``(B, n)``, C-contiguous float64, is clipped to the actuator bounds in
         place; ``ValueError`` if an active lane's holds NaN or infinity (then nothing
@@ -445,5 +463,18 @@ class PlanarStepper:
             ``reward, event, terminated, truncated, hit_joint, hit_obstacle``, each ``(B,)``.
         """
         out = step_outputs(q.shape[0])
-        control_step(q, dq, steps, action, active, self.arrays, self.ws, out)
+        ranges = lane_ranges(q.shape[0], threads, MIN_LANES_PER_THREAD)
+        if len(ranges) == 1:
+            control_step(q, dq, steps, action, active, self.arrays, self.ws, out)
+            return out
+        check_actions(action, active)  # before any lane moves, as on one thread
+        while len(self._thread_ws) < len(ranges) - 1:
+            self._thread_ws.append(workspace(self.model.n_joints))
+        calls = []
+        for (lo, hi), ws in zip(ranges, [self.ws, *self._thread_ws], strict=False):
+            part = StepOutputs(*(x[lo:hi] for x in out))
+            mask = None if active is None else active[lo:hi]
+            calls.append(functools.partial(control_step, q[lo:hi], dq[lo:hi], steps[lo:hi],
+                                           action[lo:hi], mask, self.arrays, ws, part))  # fmt: skip
+        run_all(calls)
         return out

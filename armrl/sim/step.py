@@ -250,7 +250,7 @@ def step_lanes(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cov
         out.reward[b] = laws.reward(par.reward, ev, dqb, out.hit_joint[b])
 
 
-@kernel(_nrt=False)
+@kernel(_nrt=False, nogil=True)
 def control_step(q, dq, steps, action, active, arrays, ws, out):  # pragma: no cover
     """One control step of a batch, in place on ``q``, ``dq`` ``(B, n)`` and ``steps`` ``(B,)``.
 

@@ -40,6 +40,7 @@ the block (once per 64 trials of a lane) and :func:`run_lanes` calls the kernel 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -60,11 +61,14 @@ from armrl.sim.step import (
     step_outputs,
     workspace,
 )
+from armrl.sim.threads import lane_ranges, run_all
 from armrl.train.loop import SUCCESSES, next_call, observe, tally_lane
 
 # between on_step calls this many control steps apart or more, the lanes run one after
 # the other (lane-major); closer calls (a live view's, step by step) run them in lockstep
 LANE_MAJOR_STEPS = 2
+# lanes per thread below which run_lanes keeps them on fewer threads (armrl.sim.threads)
+MIN_LANES_PER_THREAD = 4
 
 
 class LoopState(NamedTuple):
@@ -119,10 +123,10 @@ def _group_views(q, dq, steps, action, running, out, first, last):  # pragma: no
 
 
 @kernel(inline="always")
-def _to_go(active, left):  # pragma: no cover
-    """The number of active lanes with steps left in this chunk."""
+def _to_go(active, left, lo, hi):  # pragma: no cover
+    """The number of active lanes ``lo..hi - 1`` with steps left in this chunk."""
     count = 0
-    for b in range(active.shape[0]):
+    for b in range(lo, hi):
         if active[b] and left[b] > 0:
             count += 1
     return count
@@ -170,10 +174,11 @@ def _end_step(b, done, out, loop, q, dq, steps):  # pragma: no cover
 
 @kernel(inline="always")
 def _steps(
-    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left, act, update, value
+    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left, lo, hi, act, update, value
 ):  # pragma: no cover
     """The loop of both learners, inlined into :func:`ahc_steps` and :func:`q_steps`:
-    control steps of every active lane, each for at most ``left[b]``.
+    control steps of every active lane of ``lo..hi - 1``, each for at most ``left[b]``
+    (the lanes outside are not touched: a thread of their own may run them).
 
     ``act(lanes, b, greedy, action)``, ``update(lanes, b, reward, terminal, done)`` and
     ``value(lanes, idx, b)`` are the learner's per-lane kernels (``act_lane``,
@@ -193,11 +198,10 @@ def _steps(
     """
     q, dq, steps = sim.q, sim.dq, sim.steps
     active, pending, v_start = loop.active, loop.pending, loop.v_start
-    nb_lanes = q.shape[0]
     x, action, ws, out, running = scratch
     terminated, truncated = out.terminated, out.truncated
-    for group in range(nb_lanes if lane_major else 1):
-        first, last = (group, group + 1) if lane_major else (0, nb_lanes)
+    for group in range(hi - lo if lane_major else 1):
+        first, last = (lo + group, lo + group + 1) if lane_major else (lo, hi)
         (qv, dqv, sv, av), rv, outv = _group_views(q, dq, steps, action, running, out, first, last)
         more = _start_group(running, active, pending, left, first, last)
         while more:
@@ -224,34 +228,36 @@ def _steps(
                 left[b] -= 1
                 running[b] = active[b] and not pending[b] and left[b] > 0
                 more = more or running[b]
-    return _to_go(active, left)
+    return _to_go(active, left, lo, hi)
 
 
 # One entry point per learner, each passing its per-lane kernels into the inlined
 # skeleton: numba then inlines them too.  Resolving them by the lanes' type instead, as
 # armrl.learn.base does for the batch kernels, leaves them as calls (measured 3-5 % slower:
 # docs/performance.md); inlining such overloads made numba 0.68 miscompile this loop.
-@kernel(_nrt=False)
+@kernel(_nrt=False, nogil=True)
 def ahc_steps(
-    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left
+    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left, lo, hi
 ):  # pragma: no cover
     """:func:`_steps` with AHC learners: the actor's Gaussian actions, the TD error (Eq. 1)
     and the critic's and actor's updates with eligibilities (Eq. 2-4), by
     :func:`armrl.learn.ahc.act_lane` and :func:`armrl.learn.ahc.learn_lane`; the
     simulator's step with Eq. 7 for position control (:func:`armrl.sim.step.step_lanes`)."""
     return _steps(
-        sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left,
+        sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left, lo, hi,
         ahc.act_lane, ahc.learn_lane, ahc.value_lane,
     )  # fmt: skip
 
 
-@kernel(_nrt=False)
-def q_steps(sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left):  # pragma: no cover
+@kernel(_nrt=False, nogil=True)
+def q_steps(
+    sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left, lo, hi
+):  # pragma: no cover
     """:func:`_steps` with Q learners: Boltzmann actions (Eq. 6) and the Q-learning update
     (Eq. 5) with its queue of eligibilities, by :func:`armrl.learn.qlearning.act_lane` and
     :func:`armrl.learn.qlearning.learn_lane`."""
     return _steps(
-        sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left,
+        sim, coder, lanes, loop, scratch, learn, greedy, lane_major, left, lo, hi,
         qlearning.act_lane, qlearning.learn_lane, qlearning.value_lane,
     )  # fmt: skip
 
@@ -266,6 +272,16 @@ def _scratch(sim: BatchSim, inputs: int) -> Scratch:
         step_outputs(b),
         np.zeros(b, dtype=bool),
     )
+
+
+def _thread_args(args: tuple, n: int) -> tuple:
+    """``args`` of the kernels for another thread: its own workspace, and for Q learners
+    their own scratch rows (every other array is per lane, so threads on other lanes
+    share it)."""
+    sim, coder, lanes, loop, scratch = args
+    if isinstance(lanes, qlearning.QLanes):
+        lanes = lanes._replace(row=np.empty_like(lanes.row), prob=np.empty_like(lanes.prob))
+    return sim, coder, lanes, loop, scratch._replace(ws=workspace(n))
 
 
 def supported(sim: BatchSim, agent) -> bool:
@@ -332,10 +348,20 @@ def run_lanes(
     loop = LoopState(active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
     steps = ahc_steps if isinstance(agent, AHCAgent) else q_steps
     args = (sim.arrays(), agent.coder.coding(), agent.lanes, loop, _scratch(sim, agent.coder.dim))
+    ranges = lane_ranges(sim.batch, sim.threads, MIN_LANES_PER_THREAD)
+    per_thread = [args] + [_thread_args(args, sim.n) for _ in ranges[1:]]
     chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
     left = np.full(sim.batch, chunk, dtype=np.int64)  # steps to the chunk's end, per lane
     while True:
-        to_go = steps(*args, learn, greedy, chunk >= LANE_MAJOR_STEPS, left)
+        lane_major = chunk >= LANE_MAJOR_STEPS
+        to_go = sum(
+            run_all(
+                [
+                    functools.partial(steps, *a, learn, greedy, lane_major, left, lo, hi)
+                    for a, (lo, hi) in zip(per_thread, ranges, strict=True)
+                ]
+            )
+        )
         if pending.any():
             lanes = np.flatnonzero(pending)
             pending[lanes] = False

@@ -85,7 +85,9 @@ class TrainConfig:
     trials: int = field(5000, ge=1, doc="trials per cycle (the paper's 5000)")
     seeds: int = field(1, ge=1, le=4096, doc="independent learners, one lane each")
     seed: int = field(0, ge=0, le=SEED_MAX, doc="seed of lane 0; lane k uses seed + k")
-    threads: int = field(1, ge=1, le=64, doc="threads for Pinocchio's batched calls")
+    threads: int = field(
+        0, ge=0, le=64, doc="threads the lanes are split over (0: every core; 1: one)"
+    )
     scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
     urdf: str = field("", doc="URDF to use instead of the scene's")
     package_dirs: tuple[str, ...] = field(

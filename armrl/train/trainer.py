@@ -155,15 +155,22 @@ class Trainer:
 
 
 def evaluate(
-    scene: Scene, agent, control: str, trials: int, greedy: bool, seed: int = 12345
+    scene: Scene,
+    agent,
+    control: str,
+    trials: int,
+    greedy: bool,
+    seed: int = 12345,
+    threads: int = 0,
 ) -> dict[str, np.ndarray]:
-    """Run a trained batch of learners for ``trials`` trials per lane without learning.
+    """Run a trained batch of learners for ``trials`` trials per lane without learning,
+    the lanes split over ``threads`` threads (0: every core; the results are the same).
 
     Returns per-lane arrays ``successes``, ``collisions``, ``joint_limits``,
     ``timeouts``, ``blowups``, ``steps`` and ``mean_steps``.
     """
     batch = agent.batch
-    sim = BatchSim(scene, batch, control)
+    sim = BatchSim(scene, batch, control, threads)
     sampler = StartSampler(sim, [np.random.default_rng([seed, lane]) for lane in range(batch)])
     counts = np.zeros((batch, 7))
     done_trials = np.zeros(batch, dtype=np.int64)

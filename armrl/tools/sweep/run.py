@@ -18,6 +18,7 @@ import numpy as np
 
 from armrl.config import to_table
 from armrl.errors import ConfigError
+from armrl.sim.threads import cores
 from armrl.tools.sweep.results import Results, State, format_value, seed_results
 from armrl.tools.sweep.spec import Point, Sweep, load_sweep
 from armrl.tools.sweep.workers import die_with_driver, local_point, ray_cycle
@@ -189,6 +190,7 @@ def _run_local(driver: Driver, todo: list[Point], workers: int | None) -> None:
 
     slots = max(1, min(len(todo), workers or os.cpu_count() or 1))
     driver.slots = slots
+    share = max(1, cores() // slots)  # threads per process: slots x share <= the cores
     for point in todo:
         run = driver.run_dir(point)
         cycle = _checkpoint_cycle(run)
@@ -199,7 +201,7 @@ def _run_local(driver: Driver, todo: list[Point], workers: int | None) -> None:
     if slots == 1:  # in this process: no start-up cost, easy to debug
         for k, point in enumerate(todo):
             try:
-                local_point(str(driver.run_dir(point)), to_table(point.config), point.id)
+                local_point(str(driver.run_dir(point)), to_table(point.config), point.id, share)
             except Exception as exc:  # noqa: BLE001 - recorded, the sweep goes on
                 driver.fail(point, exc, len(todo) - k - 1)
             else:
@@ -215,7 +217,7 @@ def _run_local(driver: Driver, todo: list[Point], workers: int | None) -> None:
     )
     try:
         futures = {
-            pool.submit(local_point, str(driver.run_dir(p)), to_table(p.config), p.id): p
+            pool.submit(local_point, str(driver.run_dir(p)), to_table(p.config), p.id, share): p
             for p in todo
         }
         pending = set(futures)

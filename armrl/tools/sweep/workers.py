@@ -33,13 +33,20 @@ def _say(line: str) -> None:
         pass
 
 
-def local_point(run: str, table: dict, pid: str) -> float:
-    """Train one point to completion in ``run`` (resuming its checkpoint); its wall time."""
+def local_point(run: str, table: dict, pid: str, threads: int = 0) -> float:
+    """Train one point to completion in ``run`` (resuming its checkpoint); its wall time.
+
+    ``threads`` (> 0) caps this process's threads (:func:`armrl.sim.threads.capped`): the
+    local backend's share of the cores per process, so that its processes never
+    oversubscribe the machine.  Threads change no result, and the point's configuration
+    keeps its own ``threads``."""
+    from armrl.sim.threads import capped, cores
     from armrl.train.runs import train_run
 
     config = config_from_table(table)
     started = time.perf_counter()
-    train_run(Path(run), config, lambda tr, rows: _say(_cycle_line(pid, tr, config.cycles)))
+    with capped(threads if threads > 0 else cores()):
+        train_run(Path(run), config, lambda tr, rows: _say(_cycle_line(pid, tr, config.cycles)))
     return time.perf_counter() - started
 
 
@@ -69,12 +76,14 @@ def ray_cycle(table: dict, checkpoint: bytes | None, upto: int, pid: str = "") -
     """Ray task: train a point from its checkpoint (or from scratch) up to cycle ``upto``.
 
     Returns the run directory's files as bytes, so that the driver needs no file system
-    shared with the node, and the new cycle's mean successes.
+    shared with the node, and the new cycle's mean successes.  The task asks Ray for one
+    CPU, so it trains on one thread (threads change no result).
     """
+    from armrl.sim.threads import capped
     from armrl.train.runs import train_run
 
     config = config_from_table(table)
-    with tempfile.TemporaryDirectory(prefix="armrl-sweep-") as tmp:
+    with capped(1), tempfile.TemporaryDirectory(prefix="armrl-sweep-") as tmp:
         run = Path(tmp)
         if checkpoint is not None:
             (run / "checkpoint.npz").write_bytes(checkpoint)

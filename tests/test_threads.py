@@ -1,0 +1,105 @@
+"""Lanes split over threads give bit for bit the results of one thread."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from armrl.model.scene import load_scene
+from armrl.sim import BatchSim, StartSampler
+from armrl.sim.threads import capped, cores, lane_ranges, resolve, run_all
+from armrl.train.presets import preset
+from armrl.train.trainer import Trainer, evaluate
+
+
+def test_lane_ranges_cover_the_batch_and_spare_small_ones():
+    assert lane_ranges(1, 8, 4) == [(0, 1)]  # one lane never pays for threads
+    assert lane_ranges(7, 2, 4) == [(0, 7)]  # under 2 x min_lanes: one thread
+    assert lane_ranges(8, 2, 4) == [(0, 4), (4, 8)]
+    assert lane_ranges(33, 3, 4) == [(0, 11), (11, 22), (22, 33)]
+    assert lane_ranges(32, 1, 4) == [(0, 32)]
+    assert len(lane_ranges(4096, 0, 4)) == cores() == resolve(0)
+    with pytest.raises(ValueError, match="threads"):
+        resolve(-1)
+
+
+def test_run_all_returns_in_order_and_raises_after_all_ended():
+    assert run_all([lambda k=k: k * k for k in range(5)]) == [0, 1, 4, 9, 16]
+    ended = []
+
+    def fails():
+        raise RuntimeError("boom")
+
+    def slow():
+        ended.append(1)
+        return 1
+
+    with pytest.raises(RuntimeError, match="boom"):
+        run_all([fails, slow, slow])
+    assert ended == [1, 1]
+
+
+def _train(experiment: str, threads: int, lanes: int = 12):
+    config = preset(experiment, seeds=lanes, trials=60, cycles=2, threads=threads)
+    trainer = Trainer(config)
+    trainer.run_cycle()
+    trainer.run_cycle(lambda trials, successes: None, 7)  # lockstep chunks, as a live view
+    return trainer
+
+
+@pytest.mark.parametrize("experiment", ["ahc-tor", "q-pos"])
+def test_training_and_evaluation_are_the_same_on_any_number_of_threads(experiment):
+    one = _train(experiment, threads=1)
+    for threads in (2, 3):
+        other = _train(experiment, threads)
+        assert other.sim.threads == threads
+        assert other.rows == one.rows
+        for key, value in one.agent.state().items():
+            np.testing.assert_array_equal(other.agent.state()[key], value, err_msg=key)
+        np.testing.assert_array_equal(other.sim.q, one.sim.q)
+    scene = load_scene()
+    results = [
+        evaluate(scene, t.agent, t.config.control, 40, greedy=g, threads=k)
+        for t, k in ((one, 1), (other, 3))
+        for g in (True, False)
+    ]
+    for key in results[0]:
+        np.testing.assert_array_equal(results[0][key], results[2][key])
+        np.testing.assert_array_equal(results[1][key], results[3][key])
+
+
+@pytest.mark.parametrize("mode", ["torque", "position"])
+def test_batch_steps_are_the_same_on_any_number_of_threads(mode):
+    scene = load_scene()
+    sims = [BatchSim(scene, 160, mode, threads=k) for k in (1, 2, 5)]
+    rng = np.random.default_rng(0)
+    for sim in sims:
+        StartSampler(sim, [np.random.default_rng(b) for b in range(160)]).reset(np.arange(160))
+    bound = 8.0 if mode == "torque" else 0.8
+    for step in range(30):
+        action = rng.uniform(-bound, bound, (160, 2))
+        active = rng.random(160) < 0.8 if step % 3 else None
+        results = [sim.step(action, active) for sim in sims]
+        for sim, result in zip(sims[1:], results[1:], strict=True):
+            np.testing.assert_array_equal(sim.q, sims[0].q)
+            np.testing.assert_array_equal(sim.dq, sims[0].dq)
+            for a, b in zip(vars(result).values(), vars(results[0]).values(), strict=True):
+                np.testing.assert_array_equal(a, b)
+    before = [sim.q.copy() for sim in sims]
+    bad = np.zeros((160, 2))
+    bad[150, 1] = np.nan  # in the last thread's lanes: nothing moves in any
+    for sim, q in zip(sims, before, strict=True):
+        with pytest.raises(ValueError, match="NaN"):
+            sim.step(bad)
+        np.testing.assert_array_equal(sim.q, q)
+
+
+def test_a_cap_holds_within_its_block_only():
+    """A sweep's worker caps its threads at its share of the cores (armrl.tools.sweep)."""
+    scene = load_scene()
+    with capped(1):
+        assert resolve(0) == 1 == BatchSim(scene, 64, threads=0).threads
+        with capped(3):
+            assert resolve(8) == 3
+        assert resolve(8) == 1
+    assert resolve(0) == cores() and resolve(5) == 5
