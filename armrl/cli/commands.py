@@ -312,22 +312,29 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from armrl.envs.arm_env import ArmEnv
     from armrl.model.scene import load_scene
 
-    env = ArmEnv(load_scene(args.scene, package_dirs=args.package_dir or ()), control=args.control)
+    if args.max_torque is not None and not args.max_torque > 0:
+        raise ConfigError(f"--max-torque: must be > 0, got {args.max_torque}")
+    scene = load_scene(args.scene, package_dirs=args.package_dir or ())
+    env = ArmEnv(scene, control=args.control, max_torque=args.max_torque)
     obs, info = env.reset(seed=args.seed)
+    env.action_space.seed(args.seed)
     events: dict = {}
     trials, steps = 0, 0
     started = time.perf_counter()
     while steps < args.steps:
-        obs, r, terminated, truncated, info = env.step(env.action_space.sample() * 0.2)
+        obs, r, terminated, truncated, info = env.step(env.action_space.sample())
         steps += 1
         if terminated or truncated:
             trials += 1
             events[info["event"]] = events.get(info["event"], 0) + 1
             obs, info = env.reset()
     wall = time.perf_counter() - started
+    shares = ", ".join(f"{k} {100 * v / max(trials, 1):.1f} %" for k, v in sorted(events.items()))
+    scale = "/".join(f"{x:.3g}" for x in env.action_scale)
+    unit = "Nm" if args.control == "torque" else "rad"
     print(
-        f"random policy ({args.control}): {steps} steps, {trials} trials, events {events}, "
-        f"{steps / wall:.0f} steps/s"
+        f"random policy ({args.control}, an action of 1 = {scale} {unit}): {steps} steps, "
+        f"{trials} trials ({shares}), {steps / wall:.0f} steps/s"
     )
     return 0
 

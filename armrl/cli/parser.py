@@ -374,14 +374,26 @@ def _basics(sub) -> None:
     m.add_argument("-o", "--output", required=True, help="the scene file to write (required)")
     m.set_defaults(func=commands.cmd_scene_make)
 
-    p = _parser(sub, "demo", "run a random policy in the environment")
+    p = _parser(
+        sub,
+        "demo",
+        "run a random policy in the environment",
+        description="Uniform random actions in ArmEnv's normalised action space, trials "
+        "restarted as they end; prints how the trials ended, in shares.",
+    )
     p.add_argument("--scene", help=SCENE_HELP)
     _package_dir(p)
     p.add_argument(
         "--control", choices=("torque", "position"), default="torque", help="control mode"
     )
     p.add_argument("--steps", type=POSITIVE, default=2000, help="control steps to run")
-    p.add_argument("--seed", type=SEED, default=0, help="seed of the environment")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the environment and actions")
+    p.add_argument(
+        "--max-torque",
+        type=float,
+        help="Nm of a torque action of 1 (default: the scene's env.max_torque, else the "
+        "arm's; inf: the URDF's whole effort range)",
+    )
     p.set_defaults(func=commands.cmd_demo)
 
 
