@@ -231,7 +231,7 @@ def _baseline(sub) -> None:
         "compare.png (successes against env steps and wall time) for the runs given.",
     )
     p.add_argument("runs", nargs="+", help="run directories of armrl train or armrl baseline")
-    p.add_argument("--out", required=True, help="folder for compare.md and compare.png")
+    p.add_argument("--out", required=True, help="folder for compare.md and compare.png (required)")
     p.add_argument(
         "--greedy-trials",
         type=integer(0),
