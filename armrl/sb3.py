@@ -51,6 +51,8 @@ class ArmVecEnv(VecEnv):
         Lanes.
     scene, control, max_torque
         As :class:`~armrl.envs.ArmEnv`'s.
+    threads
+        Threads the lanes are split over (0: every core).
     """
 
     def __init__(
@@ -59,9 +61,10 @@ class ArmVecEnv(VecEnv):
         scene: Scene | str | os.PathLike | None = None,
         control: str = "torque",
         max_torque: float | None = None,
+        threads: int = 0,
     ) -> None:
         self.env = ArmVectorEnv(
-            num_envs, scene, control, max_torque, autoreset_mode=AutoresetMode.SAME_STEP
+            num_envs, scene, control, max_torque, AutoresetMode.SAME_STEP, threads=threads
         )
         self.render_mode = None
         super().__init__(num_envs, self.env.single_observation_space, self.env.single_action_space)
@@ -168,7 +171,7 @@ def make_vec_env(
         (as ``stable_baselines3.common.env_util.make_vec_env`` wraps each env in
         ``Monitor``).
     env_kwargs
-        ``scene``, ``control`` and ``max_torque`` of :class:`ArmVecEnv`.
+        ``scene``, ``control``, ``max_torque`` and ``threads`` of :class:`ArmVecEnv`.
     """
     env: VecEnv = ArmVecEnv(n_envs, **env_kwargs)
     if seed is not None:

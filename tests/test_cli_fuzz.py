@@ -185,7 +185,7 @@ COMMANDS = {
                 "--trials": _values(*SMALL),
                 "--seeds": _values(["1", "2"], ["-1", "0", "4097", "x"]),
                 "--seed": _values(*SEEDS),
-                "--threads": _values(["1", "2"], ["0", "65", "x"]),
+                "--threads": _values(["0", "1", "2"], ["-1", "65", "x"]),
                 "--scene": _path(SCENES),
                 "--urdf": _path(ARMS),
                 "--package-dir": _path(PACKAGE_DIRS),

@@ -40,10 +40,11 @@ def test_run_all_returns_in_order_and_raises_after_all_ended():
 
 
 def _train(experiment: str, threads: int, lanes: int = 12):
-    config = preset(experiment, seeds=lanes, trials=60, cycles=2, threads=threads)
+    config = preset(experiment, seeds=lanes, trials=60, cycles=3, threads=threads)
     trainer = Trainer(config)
     trainer.run_cycle()
-    trainer.run_cycle(lambda trials, successes: None, 7)  # lockstep chunks, as a live view
+    trainer.run_cycle(lambda trials, successes: None, 100)  # chunks of 100 steps, split
+    trainer.run_cycle(lambda trials, successes: None, 1)  # lockstep, as a live view records
     return trainer
 
 
@@ -100,6 +101,8 @@ def test_a_cap_holds_within_its_block_only():
     with capped(1):
         assert resolve(0) == 1 == BatchSim(scene, 64, threads=0).threads
         with capped(3):
-            assert resolve(8) == 3
+            assert resolve(8) == 1  # the least cap holds
         assert resolve(8) == 1
+    with capped(3):
+        assert resolve(8) == 3 and resolve(2) == 2
     assert resolve(0) == cores() and resolve(5) == 5

@@ -212,7 +212,7 @@ def _baseline(sub) -> None:
         default="default",
         help="SB3's defaults, or RL-Zoo's settings",
     )
-    p.add_argument("--threads", type=POSITIVE, default=1, help="torch threads")
+    p.add_argument("--threads", type=POSITIVE, default=1, help="torch threads, and the VecEnv's")
     p.add_argument(
         "--max-torque",
         type=float,

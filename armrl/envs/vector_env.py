@@ -63,6 +63,8 @@ class ArmVectorEnv(VectorEnv):
         values, ``"NextStep"`` and ``"SameStep"``).
     render_mode
         Only None.
+    threads
+        Threads the lanes are split over (0: every core; :class:`~armrl.sim.BatchSim`).
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -75,6 +77,7 @@ class ArmVectorEnv(VectorEnv):
         max_torque: float | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
+        threads: int = 0,
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r} is not supported")
@@ -84,7 +87,7 @@ class ArmVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         self.num_envs, self.control, self.render_mode = num_envs, control, render_mode
-        self.sim = BatchSim(self.scene, batch=num_envs, mode=control)
+        self.sim = BatchSim(self.scene, batch=num_envs, mode=control, threads=threads)
         self.action_scale = action_scale(self.scene, control, max_torque)
         self.single_observation_space = observation_space(self.scene)
         self.single_action_space = action_space(self.scene.arm.n_joints)

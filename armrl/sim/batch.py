@@ -52,9 +52,9 @@ from armrl.sim.events import (
     NONE,
     StepResult,
 )
-from armrl.sim.planar import PlanarStepper
+from armrl.sim.planar import MIN_LANES_PER_THREAD, PlanarStepper
 from armrl.sim.step import SimArrays, goal_offsets
-from armrl.sim.threads import resolve
+from armrl.sim.threads import lane_ranges, resolve
 
 BACKENDS = ("numba", "pinocchio")
 
@@ -96,8 +96,8 @@ class BatchSim:
         Threads the lanes are split over (0, the default: every core; 1: one): the
         compiled backend's control steps (:mod:`armrl.sim.threads`; a batch gets one thread
         per 32 lanes at most) and the fused training loop of :mod:`armrl.train.fused` (one
-        per 4), or Pinocchio's parallel ABA and collision checks.  Results are the same
-        for any number.
+        per 4), or Pinocchio's parallel ABA and collision checks (one per 32).  Results
+        are the same for any number.
     backend
         ``"numba"``: :meth:`step` runs the compiled planar kernel of :mod:`armrl.sim.planar`
         (:class:`~armrl.errors.PlanarModelError` if the arm's collision geometry is not
@@ -138,7 +138,9 @@ class BatchSim:
             raise ValueError(f"batch must be >= 1, got {batch}")
         self.scene, self.arm, self.mode = scene, scene.arm, mode
         self.threads = resolve(threads)
-        self.checker = scene.checker(self.threads)
+        # Pinocchio's parallel ABA and checks hand over per substep: one thread per 32 lanes
+        self._pin_threads = len(lane_ranges(batch, self.threads, MIN_LANES_PER_THREAD))
+        self.checker = scene.checker(self._pin_threads)
         self.batch, self.n = batch, scene.arm.n_joints
         self.q = np.zeros((batch, self.n))
         self.dq = np.zeros((batch, self.n))
@@ -286,7 +288,7 @@ class BatchSim:
                 )
             else:
                 tau[:] = action
-            arm.aba_batch(self.q, self.dq, tau, ddq, self.threads)
+            arm.aba_batch(self.q, self.dq, tau, ddq, self._pin_threads)
             ddq *= (dt * alive)[:, None]
             self.dq += ddq
             self.q += (dt * alive)[:, None] * self.dq

@@ -90,8 +90,8 @@ from armrl.sim.step import (
 )
 from armrl.sim.threads import lane_ranges, run_all
 
-# lanes per thread below which a control step keeps them on fewer threads: a hand-over
-# costs about what 32 lanes' steps do (docs/performance.md)
+# lanes per thread below which a control step keeps them on fewer threads: a hand-over to
+# the pool costs tens of microseconds, about what 32 lanes' control steps take
 MIN_LANES_PER_THREAD = 32
 
 _PLANE_TOL = 1e-9
@@ -463,7 +463,10 @@ class PlanarStepper:
             ``reward, event, terminated, truncated, hit_joint, hit_obstacle``, each ``(B,)``.
         """
         out = step_outputs(q.shape[0])
-        ranges = lane_ranges(q.shape[0], threads, MIN_LANES_PER_THREAD)
+        few = threads == 1 or q.shape[0] < 2 * MIN_LANES_PER_THREAD  # one range: no split
+        ranges = (
+            [(0, q.shape[0])] if few else lane_ranges(q.shape[0], threads, MIN_LANES_PER_THREAD)
+        )
         if len(ranges) == 1:
             control_step(q, dq, steps, action, active, self.arrays, self.ws, out)
             return out

@@ -27,13 +27,14 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
-_CAP: list[int] = []  # the caps in force in this process (capped), innermost last
+_CAP: list[int] = []  # the caps in force in this process (capped): the least holds
 
 
 @contextlib.contextmanager
 def capped(threads: int) -> Iterator[None]:
-    """Within the block, cap every batch of this process at ``threads`` threads: a
-    sweep's worker process takes its share of the cores so (:mod:`armrl.tools.sweep`)."""
+    """Within the block, cap every batch of this process at ``threads`` threads (a cap
+    already in force and lower holds): a sweep's worker process takes its share of the
+    cores so (:mod:`armrl.tools.sweep`).  The cap is the process's, for every thread."""
     _CAP.append(max(int(threads), 1))
     try:
         yield
@@ -46,7 +47,7 @@ def resolve(threads: int) -> int:
     if threads < 0:
         raise ValueError(f"threads must be >= 0 (0: every core), got {threads}")
     count = cores() if threads == 0 else threads
-    return min(count, _CAP[-1]) if _CAP else count
+    return min(count, *_CAP) if _CAP else count
 
 
 def lane_ranges(batch: int, threads: int, min_lanes: int) -> list[tuple[int, int]]:

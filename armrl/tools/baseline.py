@@ -82,7 +82,7 @@ class BaselineConfig:
     seed: int = field(0, ge=0, le=SEED_MAX, doc="seed of the first model; model k uses seed + k")
     lanes: int = field(8, ge=1, le=4096, doc="lanes of each model's VecEnv")
     trials: int = field(5000, ge=1, doc="trials per metrics.csv row")
-    threads: int = field(1, ge=1, le=64, doc="torch threads")
+    threads: int = field(1, ge=1, le=64, doc="torch threads, and the VecEnv's")
     scene: str = field("", doc="scene file (default: the packaged scenes/paper.toml)")
     max_torque: float | None = field(
         None, gt=0.0, doc="Nm of a torque action of 1 (default the scene's; written resolved)"
@@ -240,7 +240,8 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     for k in range(config.seeds):
         seed = config.seed + k
         env = make_vec_env(config.lanes, seed=seed, scene=config.scene or None,
-                           control=config.control, max_torque=config.max_torque)  # fmt: skip
+                           control=config.control, max_torque=config.max_torque,
+                           threads=config.threads)  # fmt: skip
         model = cls("MlpPolicy", env, seed=seed, verbose=0, **sb3_kwargs(config))
         started = time.perf_counter()
         # metrics.csv grows row by row: the seeds before, then this one's rows so far

@@ -51,6 +51,7 @@ What is measured (all in this process, on this machine)
 
 How
 ---
+Every armrl measurement runs on one thread (``threads=1``): the rates are one core's.
 Every measurement runs for ``seconds`` of wall time after a warm-up (numba
 compilation happens there) and is repeated in ``rounds`` interleaved rounds (each
 round measures everything once, so a load spike from other jobs hits the peers
@@ -138,7 +139,7 @@ class _SimCase:
         self, scene: Scene, backend: str, batch: int, control: str = "torque", prefix: str = ""
     ) -> None:
         self.label = f"{prefix}simulator_{backend}_{control}_{batch}"
-        self.sim = sim = BatchSim(scene, batch, control, backend=backend)
+        self.sim = sim = BatchSim(scene, batch, control, threads=1, backend=backend)
         self.sampler = StartSampler(sim, [np.random.default_rng([7, k]) for k in range(batch)])
         self.sampler.reset(np.arange(batch))
         rng = np.random.default_rng(1)
@@ -199,7 +200,8 @@ class _TrainCase:
     def __init__(self, scene: Scene, experiment: str, lanes: int) -> None:
         self.label = f"training_{experiment}_{lanes}"
         trials = TRAIN_TRIALS.get(lanes, 8)
-        self.trainer = Trainer(preset(experiment, seeds=lanes, trials=trials), scene)
+        config = preset(experiment, seeds=lanes, trials=trials, threads=1)
+        self.trainer = Trainer(config, scene)
         self.every = PROGRESS_STEPS
         self.info = {
             "experiment": experiment,

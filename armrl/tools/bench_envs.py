@@ -1,4 +1,5 @@
-"""``armrl bench``'s measurements of the Gymnasium interface (:mod:`armrl.tools.bench`).
+"""``armrl bench``'s measurements of the Gymnasium interface (:mod:`armrl.tools.bench`),
+each on one thread.
 
 Each case is stepped with pre-sampled uniform random actions in ``[-1, 1]`` (the
 normalised action spaces of :mod:`armrl.envs.spaces`), restarting trials as they end:
@@ -75,7 +76,7 @@ class _BatchSimCase:
     label = "batchsim_256"
 
     def __init__(self, scene: Scene, scale: np.ndarray) -> None:
-        self.sim = BatchSim(scene, LANES, "torque")
+        self.sim = BatchSim(scene, LANES, "torque", threads=1)
         self.sampler = StartSampler(self.sim, [np.random.default_rng(k) for k in range(LANES)])
         self.sampler.reset(np.arange(LANES))
         self.actions = _actions(np.random.default_rng(1), LANES, self.sim.n) * scale
@@ -117,7 +118,7 @@ def cases(scene: Scene, log) -> tuple[list, dict[str, dict]]:
     from armrl.envs import ArmEnv, ArmVectorEnv
 
     n = scene.arm.n_joints
-    vector = ArmVectorEnv(LANES, scene)
+    vector = ArmVectorEnv(LANES, scene, threads=1)
     out: list = [
         _VectorCase("vector_env_256", vector, n),
         _BatchSimCase(scene, vector.action_scale),
@@ -128,7 +129,7 @@ def cases(scene: Scene, log) -> tuple[list, dict[str, dict]]:
     try:
         from armrl.sb3 import ArmVecEnv
 
-        out.append(_VectorCase("sb3_vec_env_256", ArmVecEnv(LANES, scene), n, sb3=True))
+        out.append(_VectorCase("sb3_vec_env_256", ArmVecEnv(LANES, scene, threads=1), n, sb3=True))
     except ImportError as exc:
         skipped["sb3_vec_env_256"] = {"skipped": f"ImportError: {exc}"}
     try:

@@ -67,8 +67,11 @@ from armrl.train.loop import SUCCESSES, next_call, observe, tally_lane
 # between on_step calls this many control steps apart or more, the lanes run one after
 # the other (lane-major); closer calls (a live view's, step by step) run them in lockstep
 LANE_MAJOR_STEPS = 2
-# lanes per thread below which run_lanes keeps them on fewer threads (armrl.sim.threads)
+# lanes per thread below which run_lanes keeps them on fewer threads (armrl.sim.threads),
+# and the chunk of steps (between on_step calls) below which it keeps one thread: the
+# hand-over to the pool, about 20 microseconds, would cost more than it saves
 MIN_LANES_PER_THREAD = 4
+THREAD_CHUNK_STEPS = 64
 
 
 class LoopState(NamedTuple):
@@ -314,7 +317,12 @@ def run_lanes(
     The lanes must stand at their trials' starts.  Exactly what
     :func:`armrl.train.loop.step_loop` does with the same arguments, and ``on_step``
     sees what it sees (see the module docstring), in one kernel call per block of
-    starts or, with ``on_step``, per ``every`` steps.
+    starts or, with ``on_step``, per ``every`` steps; the lanes split into one range per
+    thread of ``sim.threads`` (:data:`MIN_LANES_PER_THREAD` lanes at least per range; one
+    range for chunks under :data:`THREAD_CHUNK_STEPS` steps), each range's call on a
+    thread of its own.  The results are the same for any split, unless a lane's action is
+    not finite: that ``ValueError`` stops its own range, while the others finish the
+    chunk.
 
     Parameters
     ----------
@@ -348,17 +356,19 @@ def run_lanes(
     loop = LoopState(active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
     steps = ahc_steps if isinstance(agent, AHCAgent) else q_steps
     args = (sim.arrays(), agent.coder.coding(), agent.lanes, loop, _scratch(sim, agent.coder.dim))
-    ranges = lane_ranges(sim.batch, sim.threads, MIN_LANES_PER_THREAD)
-    per_thread = [args] + [_thread_args(args, sim.n) for _ in ranges[1:]]
+    split = lane_ranges(sim.batch, sim.threads, MIN_LANES_PER_THREAD)
+    per_thread = [args] + [_thread_args(args, sim.n) for _ in split[1:]]
     chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
     left = np.full(sim.batch, chunk, dtype=np.int64)  # steps to the chunk's end, per lane
     while True:
         lane_major = chunk >= LANE_MAJOR_STEPS
+        # short chunks (a live view recording step by step) stay on one thread
+        ranges = split if chunk >= THREAD_CHUNK_STEPS else [(0, sim.batch)]
         to_go = sum(
             run_all(
                 [
                     functools.partial(steps, *a, learn, greedy, lane_major, left, lo, hi)
-                    for a, (lo, hi) in zip(per_thread, ranges, strict=True)
+                    for a, (lo, hi) in zip(per_thread, ranges, strict=False)
                 ]
             )
         )

@@ -63,6 +63,19 @@ def _plan(sweep: Sweep) -> dict:
     }
 
 
+def _without_threads(value: Any) -> Any:
+    """A plan's points without their configs' ``threads``, which changes no result (and
+    whose default was 1 before lanes were split over threads)."""
+    if not isinstance(value, list):
+        return value
+    return [
+        {**p, "config": {k: v for k, v in p["config"].items() if k != "threads"}}
+        if isinstance(p, dict) and isinstance(p.get("config"), dict)
+        else p
+        for p in value
+    ]
+
+
 def _prepare_out(sweep: Sweep, out: Path, resume: bool) -> None:
     plan = _plan(sweep)
     plan_path = out / "sweep.json"
@@ -77,7 +90,7 @@ def _prepare_out(sweep: Sweep, out: Path, resume: bool) -> None:
             raise ConfigError(f"{plan_path}: unreadable: {exc}") from None
         mine = json.loads(json.dumps(plan))
         for key in ("seeds", "points"):
-            if old.get(key) != mine[key]:
+            if _without_threads(old.get(key)) != _without_threads(mine[key]):
                 raise ConfigError(
                     f"{plan_path}: this sweep's {key} differ from those of the sweep in {out}; "
                     "resume it with the sweep file it was started with, or use another --out"
@@ -188,7 +201,7 @@ def _todo(driver: Driver, running: int) -> list[Point]:
 def _run_local(driver: Driver, todo: list[Point], workers: int | None) -> None:
     from armrl.train.runs import write_config
 
-    slots = max(1, min(len(todo), workers or os.cpu_count() or 1))
+    slots = max(1, min(len(todo), workers or cores()))
     driver.slots = slots
     share = max(1, cores() // slots)  # threads per process: slots x share <= the cores
     for point in todo:
