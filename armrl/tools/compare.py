@@ -83,7 +83,7 @@ def table(runs: list[dict], evaluations: dict[str, dict] | None = None) -> str:
         lines.append(
             f"| {c['name']} | {len(last)} | {steps:,.0f} | {succ.mean():.1f} "
             f"({succ.min():.0f}–{succ.max():.0f}) | "
-            f"{np.mean([s['mean_steps'][-1] for s in last]):.2f} | {wall:,.0f} s | "
+            f"{np.mean([s['mean_steps'][-1] for s in last]):.2f} | {wall:.3g} s | "
             f"{steps / wall:,.0f} | {greedy_cells} |"
         )
     return "\n".join(lines)
