@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,10 @@ def test_lane_ranges_cover_the_batch_and_spare_small_ones():
     assert lane_ranges(33, 3, 4) == [(0, 11), (11, 22), (22, 33)]
     assert lane_ranges(32, 1, 4) == [(0, 32)]
     assert len(lane_ranges(4096, 0, 4)) == cores() == resolve(0)
+    # pieces: up to per_thread a thread, still min_lanes at least each
+    assert lane_ranges(32, 2, 4, per_thread=4) == [(k, k + 4) for k in range(0, 32, 4)]
+    assert lane_ranges(12, 2, 4, per_thread=4) == [(0, 4), (4, 8), (8, 12)]
+    assert lane_ranges(7, 2, 4, per_thread=4) == [(0, 7)]
     with pytest.raises(ValueError, match="threads"):
         resolve(-1)
 
@@ -37,6 +43,13 @@ def test_run_all_returns_in_order_and_raises_after_all_ended():
     with pytest.raises(RuntimeError, match="boom"):
         run_all([fails, slow, slow])
     assert ended == [1, 1]
+    # fewer workers than calls: each takes the next call as it finishes one
+    assert run_all([lambda k=k: k + 1 for k in range(9)], workers=2) == list(range(1, 10))
+    ended.clear()
+    with pytest.raises(RuntimeError, match="boom"):
+        run_all([slow, fails, slow, slow, slow], workers=2)
+    assert ended == [1, 1, 1, 1]
+    assert run_all([lambda: threading.get_ident()] * 3, workers=1) == [threading.get_ident()] * 3
 
 
 def _train(experiment: str, threads: int, lanes: int = 12):

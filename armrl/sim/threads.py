@@ -4,7 +4,9 @@ Lanes are independent, so a batch cut into contiguous ranges of lanes, each step
 a kernel that releases the GIL (``nogil``) on a thread of its own with its own scratch
 arrays, gives bit for bit the results of one thread (``tests/test_threads.py``).  A
 thread costs a hand-over per kernel call, so a batch gets one thread per
-``min_lanes`` lanes at most: one lane never pays for threads it cannot use.
+``min_lanes`` lanes at most: one lane never pays for threads it cannot use.  Where lanes
+take unequal time (a trial's length varies), a batch is cut into more pieces than
+threads, which take the next piece as they finish one (:func:`run_all`'s ``workers``).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
@@ -50,11 +53,13 @@ def resolve(threads: int) -> int:
     return min(count, *_CAP) if _CAP else count
 
 
-def lane_ranges(batch: int, threads: int, min_lanes: int) -> list[tuple[int, int]]:
-    """Contiguous ``(first, last)`` ranges of lanes, one per thread: at most ``threads``
-    (0: every core), and none with fewer than ``min_lanes`` lanes (so a batch below
-    ``2 * min_lanes`` stays on one thread)."""
-    count = max(1, min(resolve(threads), batch // max(min_lanes, 1)))
+def lane_ranges(
+    batch: int, threads: int, min_lanes: int, per_thread: int = 1
+) -> list[tuple[int, int]]:
+    """Contiguous ``(first, last)`` ranges of lanes: at most ``per_thread`` per thread of
+    ``threads`` (0: every core), and none with fewer than ``min_lanes`` lanes (so a batch
+    below ``2 * min_lanes`` stays in one piece)."""
+    count = max(1, min(resolve(threads) * per_thread, batch // max(min_lanes, 1)))
     edges = [batch * k // count for k in range(count + 1)]
     return list(zip(edges[:-1], edges[1:], strict=True))
 
@@ -64,22 +69,33 @@ def _pool(workers: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="armrl-lanes")
 
 
-def run_all(calls: list[Callable[[], T]]) -> list[T]:
-    """Every call's result, the calls run on threads of a shared pool (the first on this
-    thread); an exception in one is raised here after all have ended."""
-    if len(calls) == 1:
-        return [calls[0]()]
-    futures = [_pool(len(calls) - 1).submit(call) for call in calls[1:]]
-    results, error = [], None
-    try:
-        results.append(calls[0]())
-    except BaseException as exc:  # wait for the others before raising
-        error = exc
+def run_all(calls: list[Callable[[], T]], workers: int = 0) -> list[T]:
+    """Every call's result, the calls run on ``workers`` threads (0: one per call): this
+    thread and those of a shared pool, each taking the next call as it finishes one.  An
+    exception in one is raised here after all have ended."""
+    workers = min(workers or len(calls), len(calls))
+    if workers == 1:
+        return [call() for call in calls]
+    results: list = [None] * len(calls)
+    errors: list[BaseException] = []
+    queue = iter(range(len(calls)))
+    lock = threading.Lock()
+
+    def work() -> None:
+        while True:
+            with lock:
+                k = next(queue, None)
+            if k is None:
+                return
+            try:
+                results[k] = calls[k]()
+            except BaseException as exc:  # the others go on; raised when all have ended
+                errors.append(exc)
+
+    futures = [_pool(workers - 1).submit(work) for _ in range(workers - 1)]
+    work()
     for future in futures:
-        try:
-            results.append(future.result())
-        except BaseException as exc:
-            error = error or exc
-    if error is not None:
-        raise error
+        future.result()
+    if errors:
+        raise errors[0]
     return results

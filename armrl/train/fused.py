@@ -61,7 +61,7 @@ from armrl.sim.step import (
     step_outputs,
     workspace,
 )
-from armrl.sim.threads import lane_ranges, run_all
+from armrl.sim.threads import lane_ranges, resolve, run_all
 from armrl.train.loop import SUCCESSES, next_call, observe, tally_lane
 
 # between on_step calls this many control steps apart or more, the lanes run one after
@@ -72,6 +72,9 @@ LANE_MAJOR_STEPS = 2
 # hand-over to the pool, about 20 microseconds, would cost more than it saves
 MIN_LANES_PER_THREAD = 4
 THREAD_CHUNK_STEPS = 64
+# pieces of lanes per thread: a lane's trials take unequal time, so threads that take
+# the next piece as they finish one wait less for the slowest (docs/performance.md)
+PIECES_PER_THREAD = 4
 
 
 class LoopState(NamedTuple):
@@ -277,14 +280,17 @@ def _scratch(sim: BatchSim, inputs: int) -> Scratch:
     )
 
 
-def _thread_args(args: tuple, n: int) -> tuple:
-    """``args`` of the kernels for another thread: its own workspace, and for Q learners
-    their own scratch rows (every other array is per lane, so threads on other lanes
-    share it)."""
+def _thread_args(args: tuple, batch: BatchSim) -> tuple:
+    """``args`` of the kernels for another thread: a :class:`Scratch` of its own, and for
+    Q learners their own scratch rows; the simulator's, learners' and loop's arrays are
+    per lane, so threads on other lanes share them.  The scratch is per lane too, but its
+    flags (``running``, ``out.terminated``, ...) are a byte a lane, so the lanes of both
+    threads would share one cache line written at every step: shared, they made two
+    threads 1.3x one instead of 1.7x (docs/performance.md)."""
     sim, coder, lanes, loop, scratch = args
     if isinstance(lanes, qlearning.QLanes):
         lanes = lanes._replace(row=np.empty_like(lanes.row), prob=np.empty_like(lanes.prob))
-    return sim, coder, lanes, loop, scratch._replace(ws=workspace(n))
+    return sim, coder, lanes, loop, _scratch(batch, scratch.x.shape[1])
 
 
 def supported(sim: BatchSim, agent) -> bool:
@@ -317,10 +323,11 @@ def run_lanes(
     The lanes must stand at their trials' starts.  Exactly what
     :func:`armrl.train.loop.step_loop` does with the same arguments, and ``on_step``
     sees what it sees (see the module docstring), in one kernel call per block of
-    starts or, with ``on_step``, per ``every`` steps; the lanes split into one range per
-    thread of ``sim.threads`` (:data:`MIN_LANES_PER_THREAD` lanes at least per range; one
-    range for chunks under :data:`THREAD_CHUNK_STEPS` steps), each range's call on a
-    thread of its own.  The results are the same for any split, unless a lane's action is
+    starts or, with ``on_step``, per ``every`` steps; the lanes split into
+    :data:`PIECES_PER_THREAD` ranges per thread of ``sim.threads``
+    (:data:`MIN_LANES_PER_THREAD` lanes at least per range; one range for chunks under
+    :data:`THREAD_CHUNK_STEPS` steps), each thread taking the next range's call as it
+    finishes one.  The results are the same for any split, unless a lane's action is
     not finite: that ``ValueError`` stops its own range, while the others finish the
     chunk.
 
@@ -356,8 +363,9 @@ def run_lanes(
     loop = LoopState(active, pending, trials, counts, v_start, int(target), starts, pos, sim.end_q)
     steps = ahc_steps if isinstance(agent, AHCAgent) else q_steps
     args = (sim.arrays(), agent.coder.coding(), agent.lanes, loop, _scratch(sim, agent.coder.dim))
-    split = lane_ranges(sim.batch, sim.threads, MIN_LANES_PER_THREAD)
-    per_thread = [args] + [_thread_args(args, sim.n) for _ in split[1:]]
+    split = lane_ranges(sim.batch, sim.threads, MIN_LANES_PER_THREAD, PIECES_PER_THREAD)
+    workers = min(resolve(sim.threads), len(split))
+    per_piece = [args] + [_thread_args(args, sim) for _ in split[1:]]
     chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
     left = np.full(sim.batch, chunk, dtype=np.int64)  # steps to the chunk's end, per lane
     while True:
@@ -368,8 +376,9 @@ def run_lanes(
             run_all(
                 [
                     functools.partial(steps, *a, learn, greedy, lane_major, left, lo, hi)
-                    for a, (lo, hi) in zip(per_thread, ranges, strict=False)
-                ]
+                    for a, (lo, hi) in zip(per_piece, ranges, strict=False)
+                ],
+                workers,
             )
         )
         if pending.any():
