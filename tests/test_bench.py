@@ -17,7 +17,7 @@ import pytest
 
 from armrl.cli import main
 from armrl.sim import BACKENDS
-from armrl.tools import bench, bench_envs
+from armrl.tools import bench, bench_envs, bench_rollout
 from armrl.train.presets import EXPERIMENTS
 from armrl.train.session import PROGRESS_STEPS
 
@@ -43,6 +43,7 @@ def test_keys_and_settings(result):
         "mesh",
         "ratios",
         "interface",
+        "rollout",
         "targets",
         "memory",
     }
@@ -154,7 +155,7 @@ def test_memory_against_table1(result):
 
 def test_the_table_names_every_measurement(result):
     text = bench.format_table(result)
-    for line in ("Simulator", "Mesh collision arm", "Training", "Peers", "Targets", "Memory"):
+    for line in ("Simulator", "Mesh", "Training", "Peers", "MuJoCo rollout", "Targets", "Memory"):
         assert line in text
     for experiment in EXPERIMENTS:
         assert experiment in text
@@ -191,3 +192,74 @@ def test_a_mesh_arm_that_cannot_be_made_is_skipped(monkeypatch):
     assert "names meshes" in out["mesh"]["skipped"] and "rows" not in out["mesh"]
     assert any(line.startswith("mesh: skipped") for line in lines)
     assert "Mesh collision arm: skipped" in bench.format_table(out)
+
+
+def test_the_rollout_rows_pair_mujoco_and_armrl_on_the_same_batch_and_threads(result):
+    rows = result["rollout"]["rows"]
+    assert sorted((r["batch"], r["threads"]) for r in rows) == sorted(
+        (b, bench_rollout.cores() if t == 0 else t)
+        for b in bench_rollout.BATCHES
+        for t in bench_rollout.THREADS
+    )
+    for r in rows:
+        assert r["mujoco_rate"] > 0 and r["armrl_rate"] > 0
+        assert math.isclose(r["ratio"], r["armrl_rate"] / r["mujoco_rate"])
+        assert r["timestep"] == result["settings"]["dt"]
+        assert r["substeps"] == result["settings"]["substeps"]
+        if r["threads"] == 1:  # the one-thread simulator row of the same batch
+            (one,) = [
+                s
+                for s in result["simulator"]
+                if (s["backend"], s["control"], s["batch"]) == ("numba", "torque", r["batch"])
+            ]
+            assert r["armrl_rate"] == one["rate"]
+    assert not any(key.startswith("threads") for key in bench._rates(result))
+
+
+def test_the_rollout_steps_the_arm_as_the_crosscheck_engine_does():
+    """The rollout's last state is that of stepping MuJoCo's model of the same URDF one
+    substep at a time with the same torques: the bench rolls out the arm it claims to."""
+    import mujoco
+    import numpy as np
+
+    from armrl.model.scene import load_scene
+    from armrl.tools.crosscheck import MuJoCo
+
+    scene = load_scene()
+    case = bench_rollout.RolloutCase(scene, 32, 0, bench.TORQUE_RANGE)
+    try:
+        assert case() == 32 * (bench_rollout.CHUNK // 32)
+        cfg = scene.config.sim
+        path = f"{case.folder.name}/{scene.arm.path.name}"
+        engine = MuJoCo(mujoco, path, scene.arm, cfg.dt, cfg.gravity)
+        for lane in (0, 31):
+            q0 = case.initial[lane, 1 : 1 + scene.arm.n_joints]
+            engine.set_state(q0, np.zeros(scene.arm.n_joints))
+            for k in range(case.nstep):
+                engine.step(case.control[lane, k, engine.dof])
+            q, dq = engine.state()
+            n = scene.arm.n_joints
+            np.testing.assert_allclose(case.state[lane, -1, 1 : 1 + n], q, atol=1e-12)
+            np.testing.assert_allclose(case.state[lane, -1, 1 + n : 1 + 2 * n], dq, atol=1e-12)
+    finally:
+        case.close()
+
+
+def test_without_mujoco_the_rollout_is_skipped(monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_mujoco(name, *args, **kwargs):
+        if name == "mujoco" or name.startswith("mujoco."):
+            raise ImportError("No module named 'mujoco' (test)")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_mujoco)
+    lines: list[str] = []
+    mj, ours, skipped = bench_rollout.cases(None, 5.0, lambda b, t: None, lines.append)
+    assert mj == [] and ours == [] and "No module named" in skipped["skipped"]
+    assert any(line.startswith("mujoco rollout: skipped") for line in lines)
+    assert "skipped" in "\n".join(
+        bench_rollout.format_lines(bench_rollout.result([], [], {}, skipped))
+    )

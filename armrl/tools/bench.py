@@ -44,14 +44,19 @@ What is measured (all in this process, on this machine)
    lanes against ``BatchSim.step`` of the same lanes, SB3's VecEnv of them,
    ``SyncVectorEnv`` of 256 ``ArmEnv`` and of 8 ``Reacher-v5``; one ``ArmEnv`` against
    ``Reacher-v5``; with the issue's targets.
-6. **Ratios** of every training and simulator rate to the peers', the issue's targets
+6. **MuJoCo's batched rollout** (:mod:`armrl.tools.bench_rollout`): ``mujoco.rollout`` of
+   the same arm, converted by MuJoCo's URDF compiler, with the same time step, substeps
+   and torques, 32 and 256 arms on one thread and on every core, beside armrl's torque
+   step of the same batch on the same threads.  Skipped without ``mujoco``.
+7. **Ratios** of every training and simulator rate to the peers', the issue's targets
    (training with 32 lanes >= 10x Reacher, with 1 lane >= 1x Reacher; simulator with
    256 arms >= 2x PyBullet's single-arm rate) and the memory per agent against
    Table 1 (672K for AHC, 2048K for Q, read as KiB).
 
 How
 ---
-Every armrl measurement runs on one thread (``threads=1``): the rates are one core's.
+Every armrl measurement runs on one thread (``threads=1``), so the rates are one core's,
+but for the all-core rows beside MuJoCo's rollout.
 Every measurement runs for ``seconds`` of wall time after a warm-up (numba
 compilation happens there) and is repeated in ``rounds`` interleaved rounds (each
 round measures everything once, so a load spike from other jobs hits the peers
@@ -76,7 +81,7 @@ from armrl.learn.agents import make_agent
 from armrl.model.scene import Scene, load_scene
 from armrl.model.urdfgen import write_mesh_collision
 from armrl.sim import BACKENDS, BatchSim, StartSampler
-from armrl.tools import bench_envs
+from armrl.tools import bench_envs, bench_rollout
 from armrl.train.loop import STEPS, step_loop
 from armrl.train.presets import EXPERIMENTS, preset
 from armrl.train.session import PROGRESS_STEPS
@@ -136,10 +141,16 @@ class _SimCase:
     """
 
     def __init__(
-        self, scene: Scene, backend: str, batch: int, control: str = "torque", prefix: str = ""
+        self,
+        scene: Scene,
+        backend: str,
+        batch: int,
+        control: str = "torque",
+        prefix: str = "",
+        threads: int = 1,
     ) -> None:
         self.label = f"{prefix}simulator_{backend}_{control}_{batch}"
-        self.sim = sim = BatchSim(scene, batch, control, threads=1, backend=backend)
+        self.sim = sim = BatchSim(scene, batch, control, threads=threads, backend=backend)
         self.sampler = StartSampler(sim, [np.random.default_rng([7, k]) for k in range(batch)])
         self.sampler.reset(np.arange(batch))
         rng = np.random.default_rng(1)
@@ -383,6 +394,13 @@ def run_bench(
             log(f"{name}: skipped ({type(exc).__name__}: {exc})")
     env_cases, env_skipped = bench_envs.cases(scene, log)
     cases += env_cases
+    rollouts, threaded, rollout_skipped = bench_rollout.cases(
+        scene,
+        TORQUE_RANGE,
+        lambda b, t: _SimCase(scene, "numba", b, "torque", prefix=f"threads{t}_", threads=t),
+        log,
+    )
+    cases += rollouts + threaded
     for case in cases:  # warm-up: numba compilation, caches, first allocations
         _rate(case, min(seconds, 0.1))
     best: dict[str, float] = {}
@@ -398,7 +416,7 @@ def run_bench(
     simulator = [
         {**c.info, "rate": best[c.label], "unit": "arm control-steps/s"}
         for c in cases
-        if isinstance(c, _SimCase) and c not in mesh_cases
+        if isinstance(c, _SimCase) and c not in mesh_cases and c not in threaded
     ]
     if mesh_cases:
         mesh["rows"] = [_mesh_row(c.info, best[c.label], best) for c in mesh_cases]
@@ -433,6 +451,7 @@ def run_bench(
     result["ratios"] = ratios(result)
     reacher = peers.get("reacher", {}).get("rate")
     result["interface"] = bench_envs.result(env_cases, best, env_skipped, reacher)
+    result["rollout"] = bench_rollout.result(rollouts, threaded, best, rollout_skipped)
     result["targets"] = targets(result) + result["interface"]["targets"]
     result["memory"] = memory(scene)
     return result
@@ -573,6 +592,8 @@ def format_table(result: dict) -> str:
             lines.append(f"  {name}: skipped ({p['skipped']})")
     if "interface" in result:
         lines += bench_envs.format_lines(result["interface"])
+    if "rollout" in result:
+        lines += bench_rollout.format_lines(result["rollout"])
     lines += ["", "Targets"]
     for t in result["targets"]:
         if t["ratio"] is None:
