@@ -357,6 +357,20 @@ def test_resume_rejects_the_options_it_would_ignore(tmp_path, capsys, extra, nam
     assert _files(run) == before
 
 
+def test_resume_on_another_number_of_threads_continues_the_same_run(tmp_path, capsys):
+    """--threads may change on --resume: the split of the lanes changes no result, so a
+    run of one thread resumed on three ends as the run of three threads throughout."""
+    base = ["q-tor", "--trials", "30", "--seeds", "8", "--seed", "3"]
+    whole = tmp_path / "whole"
+    assert main(["train", *base, "--cycles", "2", "--threads", "3", "--out", str(whole)]) == 0
+    part = tmp_path / "part"
+    assert main(["train", *base, "--cycles", "1", "--threads", "1", "--out", str(part)]) == 0
+    assert main(["train", "--resume", str(part), "--cycles", "2", "--threads", "3"]) == 0
+    assert "resuming" in capsys.readouterr().out
+    _same_run(whole, part)
+    assert read_config(part).threads == 3
+
+
 def test_force_only_deletes_an_armrl_run_directory(tmp_path, capsys):
     run = _small_run(tmp_path)
     (run / "notes.txt").write_text("mine")

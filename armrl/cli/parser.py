@@ -78,7 +78,8 @@ def _train(sub) -> None:
         "--resume",
         metavar="RUN_DIR",
         help="continue a run from its last checkpoint, with its own config.toml (only "
-        "--cycles may change: train on past the planned number); default: a new run",
+        "--cycles, to train on past the planned number, and --threads may change); "
+        "default: a new run",
     )
     for name in ("cycles", "trials", "seeds", "seed", "threads"):
         doc, default = fields[name].metadata["doc"], fields[name].default

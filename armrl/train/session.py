@@ -159,7 +159,6 @@ RESUME_FIXED = {
     "trials": "--trials",
     "seeds": "--seeds",
     "seed": "--seed",
-    "threads": "--threads",
     "scene": "--scene",
     "urdf": "--urdf",
     "package_dir": "--package-dir",
@@ -199,12 +198,14 @@ def start_run(options: TrainOptions) -> tuple[Trainer, Path, float]:
             raise ConfigError(
                 f"--resume continues {options.resume} with its own config.toml: "
                 f"{', '.join(given)} cannot be given with it (only --cycles, to train on past "
-                "the planned number of cycles, and --view)"
+                "the planned number of cycles, --threads, which changes no result, and --view)"
             )
         out = Path(options.resume)
         config = read_config(out)
         if options.cycles is not None:  # train on past the planned number of cycles
             config = dataclasses.replace(config, cycles=options.cycles)
+        if options.threads is not None:  # the split of the lanes: the same results
+            config = dataclasses.replace(config, threads=options.threads)
         trainer, wall = resume_run(out, config)
         if trainer.cycle:
             print(f"armrl train: resuming {out} after cycle {trainer.cycle} of {config.cycles}")
