@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from armrl.model.scene import load_scene
-from armrl.sim import BatchSim, StartSampler
+from armrl.sim import BatchSim, StartSampler, planar
 from armrl.sim.threads import capped, cores, lane_ranges, resolve, run_all
 from armrl.train.presets import preset
 from armrl.train.trainer import Trainer, evaluate
@@ -83,7 +83,8 @@ def test_training_and_evaluation_are_the_same_on_any_number_of_threads(experimen
 
 
 @pytest.mark.parametrize("mode", ["torque", "position"])
-def test_batch_steps_are_the_same_on_any_number_of_threads(mode):
+def test_batch_steps_are_the_same_on_any_number_of_threads(mode, monkeypatch):
+    monkeypatch.setattr(planar, "MIN_LANES_PER_THREAD", 32)  # 160 lanes in up to 5 pieces
     scene = load_scene()
     sims = [BatchSim(scene, 160, mode, threads=k) for k in (1, 2, 5)]
     rng = np.random.default_rng(0)
@@ -106,6 +107,21 @@ def test_batch_steps_are_the_same_on_any_number_of_threads(mode):
         with pytest.raises(ValueError, match="NaN"):
             sim.step(bad)
         np.testing.assert_array_equal(sim.q, q)
+
+
+def test_a_step_splits_its_lanes_only_from_twice_the_minimum(monkeypatch):
+    """A control step is too short to share below MIN_LANES_PER_THREAD lanes a thread."""
+    scene = load_scene()
+    calls = []
+    real = planar.run_all
+    monkeypatch.setattr(planar, "run_all", lambda c: calls.append(len(c)) or real(c))
+    small = 2 * planar.MIN_LANES_PER_THREAD - 1
+    for batch, pieces in ((small, []), (small + 1, [2])):
+        calls.clear()
+        sim = BatchSim(scene, batch, threads=2)
+        StartSampler(sim, [np.random.default_rng(b) for b in range(batch)]).reset(np.arange(batch))
+        sim.step(np.zeros((batch, 2)))
+        assert calls == pieces
 
 
 def test_a_cap_holds_within_its_block_only():

@@ -52,11 +52,13 @@ from armrl.sim.events import (
     NONE,
     StepResult,
 )
-from armrl.sim.planar import MIN_LANES_PER_THREAD, PlanarStepper
+from armrl.sim.planar import PlanarStepper
 from armrl.sim.step import SimArrays, goal_offsets
 from armrl.sim.threads import lane_ranges, resolve
 
 BACKENDS = ("numba", "pinocchio")
+# lanes per thread of Pinocchio's parallel calls: a lane costs it some 30x a compiled step
+PINOCCHIO_LANES_PER_THREAD = 32
 
 
 def reward(scene: Scene, event: np.ndarray, dq: np.ndarray, hit_joint: np.ndarray) -> np.ndarray:
@@ -95,7 +97,8 @@ class BatchSim:
     threads
         Threads the lanes are split over (0, the default: every core; 1: one): the
         compiled backend's control steps (:mod:`armrl.sim.threads`; a batch gets one thread
-        per 32 lanes at most) and the fused training loop of :mod:`armrl.train.fused` (one
+        per 1024 lanes at most, :data:`armrl.sim.planar.MIN_LANES_PER_THREAD`) and the
+        fused training loop of :mod:`armrl.train.fused` (one
         per 4), or Pinocchio's parallel ABA and collision checks (one per 32).  Results
         are the same for any number.
     backend
@@ -139,7 +142,7 @@ class BatchSim:
         self.scene, self.arm, self.mode = scene, scene.arm, mode
         self.threads = resolve(threads)
         # Pinocchio's parallel ABA and checks hand over per substep: one thread per 32 lanes
-        self._pin_threads = len(lane_ranges(batch, self.threads, MIN_LANES_PER_THREAD))
+        self._pin_threads = len(lane_ranges(batch, self.threads, PINOCCHIO_LANES_PER_THREAD))
         self.checker = scene.checker(self._pin_threads)
         self.batch, self.n = batch, scene.arm.n_joints
         self.q = np.zeros((batch, self.n))

@@ -90,9 +90,12 @@ from armrl.sim.step import (
 )
 from armrl.sim.threads import lane_ranges, run_all
 
-# lanes per thread below which a control step keeps them on fewer threads: a hand-over to
-# the pool costs tens of microseconds, about what 32 lanes' control steps take
-MIN_LANES_PER_THREAD = 32
+# lanes per thread below which a control step keeps them on fewer threads.  A step is too
+# short to share: on the 2-core VM of docs/performance.md a step of 256 lanes split over
+# 2 threads ran at 0.57x one thread's rate, of 1024 at 0.96x and of 2048 at 1.12x, the
+# hand-over to the pool and back costing some hundred microseconds.  Training splits its
+# lanes over threads for whole chunks of steps instead (armrl.train.fused).
+MIN_LANES_PER_THREAD = 1024
 
 _PLANE_TOL = 1e-9
 
