@@ -101,8 +101,10 @@ class ArmEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         obs = np.empty(2 * self.sim.n)
         obs[0::2], obs[1::2] = self.sim.q[0], self.sim.dq[0]  # BatchSim.observation's layout
-        # a lane stopped at a limit or in contact lies a hair outside its bounds
-        return np.clip(obs, self.observation_space.low, self.observation_space.high, out=obs)
+        # a lane stopped at a limit or in contact lies a hair outside its bounds; clipped by
+        # the two ufuncs, which cost a step a third of np.clip's wrapper
+        np.maximum(obs, self.observation_space.low, out=obs)
+        return np.minimum(obs, self.observation_space.high, out=obs)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -78,7 +78,8 @@ def physical(action, scale: np.ndarray) -> np.ndarray:
     action = np.array(action, dtype=float)  # a copy, clipped and scaled in place
     if not np.isfinite(action).all():
         raise ValueError("action contains NaN or infinity")
-    np.clip(action, -1.0, 1.0, out=action)
+    np.maximum(action, -1.0, out=action)  # np.clip, without its wrapper's cost
+    np.minimum(action, 1.0, out=action)
     action *= scale
     return action
 
