@@ -122,6 +122,21 @@ def test_the_interface_ratios_are_the_quotients_of_its_rates(result):
     assert "Gymnasium interface" in bench.format_table(result)
 
 
+def test_envpool_is_measured_or_skipped_and_the_all_core_ratio_follows(result):
+    """EnvPool is optional: with it, its one-thread and all-core rates and the all-core
+    ratio; without it, both rows say why and the ratio is None."""
+    interface = result["interface"]
+    rows, every = interface["rates"], interface["all_cores_over"]["envpool_reacher_256_all"]
+    assert rows["vector_env_256_all"]["rate"] > 0 and interface["cores"] >= 1
+    if "skipped" in rows["envpool_reacher_256"]:
+        assert "skipped" in rows["envpool_reacher_256_all"] and every is None
+        assert "envpool_reacher_256: skipped" in bench.format_table(result)
+    else:
+        peer = rows["envpool_reacher_256_all"]["rate"]
+        assert every == pytest.approx(rows["vector_env_256_all"]["rate"] / peer, rel=1e-12)
+        assert "vector env / EnvPool Reacher-v5" in bench.format_table(result)
+
+
 def test_mesh_fallback_rows(result):
     """The mesh arm on the Pinocchio backend, at every batch and control of the simulator
     rows, each with its ratios to the cylinder arm's rates of the same run."""
@@ -206,13 +221,8 @@ def test_the_rollout_rows_pair_mujoco_and_armrl_on_the_same_batch_and_threads(re
         assert math.isclose(r["ratio"], r["armrl_rate"] / r["mujoco_rate"])
         assert r["timestep"] == result["settings"]["dt"]
         assert r["substeps"] == result["settings"]["substeps"]
-        if r["threads"] == 1:  # the one-thread simulator row of the same batch
-            (one,) = [
-                s
-                for s in result["simulator"]
-                if (s["backend"], s["control"], s["batch"]) == ("numba", "torque", r["batch"])
-            ]
-            assert r["armrl_rate"] == one["rate"]
+        threads = 1 if r["threads"] == 1 else 0
+        assert r["armrl_label"] == f"threads{threads}_simulator_numba_torque_{r['batch']}"
     assert not any(key.startswith("threads") for key in bench._rates(result))
 
 

@@ -1,5 +1,5 @@
 """``armrl bench``'s measurements of the Gymnasium interface (:mod:`armrl.tools.bench`),
-each on one thread.
+each on one thread but for the two all-core ones.
 
 Each case is stepped with pre-sampled uniform random actions in ``[-1, 1]`` (the
 normalised action spaces of :mod:`armrl.envs.spaces`), restarting trials as they end:
@@ -14,7 +14,15 @@ normalised action spaces of :mod:`armrl.envs.spaces`), restarting trials as they
   (what ``make_vec`` built before the vector entry point);
 - ``arm_env``: one :class:`~armrl.envs.ArmEnv`, its resets included;
 - ``reacher_sync_8``: ``SyncVectorEnv`` of 8 Gymnasium ``Reacher-v5`` (MuJoCo; skipped
-  without it), the peer of the vector environment.
+  without it), the peer of the vector environment;
+- ``envpool_reacher_256``: EnvPool's ``Reacher-v5`` (its own C++ MuJoCo task, 2 MuJoCo
+  steps of 10 ms an env step, as Gymnasium's) of 256 envs in its synchronous batch mode on
+  one thread, the fastest vectorised peer a user would pick (skipped without
+  ``envpool``, an optional install: ``pip install envpool``).
+
+On every usable core (:func:`armrl.sim.threads.cores`), ``vector_env_256_all`` (the vector
+environment with ``threads=0``) against ``envpool_reacher_256_all`` (EnvPool with as many
+threads): the ``all_cores_over`` ratio of the JSON.
 
 :data:`TARGETS` are the issue's: the vector environment >= 10x ``SyncVectorEnv`` of 8
 ``Reacher-v5`` and within 2x of ``BatchSim.step`` (a ratio >= 0.5); one ``ArmEnv`` step >=
@@ -27,6 +35,7 @@ import numpy as np
 
 from armrl.model.scene import Scene
 from armrl.sim import BatchSim, StartSampler
+from armrl.sim.threads import cores
 
 LANES = 256
 TARGETS = (
@@ -89,6 +98,30 @@ class _BatchSimCase:
         return LANES
 
 
+class _EnvPoolCase:
+    """EnvPool's ``Reacher-v5``, ``LANES`` envs on ``threads`` threads, stepped in its
+    synchronous batch mode (it restarts its envs itself): env steps per call."""
+
+    def __init__(self, label: str, threads: int) -> None:
+        import envpool
+
+        self.label = label
+        self.env = envpool.make(
+            "Reacher-v5", env_type="gymnasium", num_envs=LANES, num_threads=threads, seed=0
+        )
+        self.env.reset()
+        self.actions = _actions(np.random.default_rng(1), LANES, 2)
+        self.k = 0
+
+    def __call__(self) -> int:
+        self.env.step(self.actions[self.k % len(self.actions)])
+        self.k += 1
+        return LANES
+
+    def close(self) -> None:
+        self.env.close()
+
+
 class _ArmEnvCase:
     """One ``ArmEnv``, reset as its trials end: env steps per call."""
 
@@ -137,6 +170,13 @@ def cases(scene: Scene, log) -> tuple[list, dict[str, dict]]:
         out.append(_VectorCase("reacher_sync_8", reacher, reacher.single_action_space.shape[0]))
     except Exception as exc:  # gymnasium[mujoco] missing
         skipped["reacher_sync_8"] = {"skipped": f"{type(exc).__name__}: {exc}"}
+    out.append(_VectorCase("vector_env_256_all", ArmVectorEnv(LANES, scene, threads=0), n))
+    try:
+        out.append(_EnvPoolCase("envpool_reacher_256", 1))
+        out.append(_EnvPoolCase("envpool_reacher_256_all", cores()))
+    except Exception as exc:  # envpool is optional
+        for label in ("envpool_reacher_256", "envpool_reacher_256_all"):
+            skipped[label] = {"skipped": f"{type(exc).__name__}: {exc}"}
     for label, why in skipped.items():
         log(f"{label}: skipped ({why['skipped']})")
     return out, skipped
@@ -157,9 +197,18 @@ def result(measured: list, best: dict[str, float], skipped: dict, reacher: float
         met = None if ratio is None else bool(ratio >= minimum)
         row = {"name": name, "key": top, "peer": bottom, "ratio": ratio, "minimum": minimum}
         rows.append({**row, "met": met})
-    vector = known.get("vector_env_256")
-    ratios = {k: vector / v for k, v in known.items() if vector and k != "vector_env_256"}
-    return {"lanes": LANES, "rates": rates, "vector_env_over": ratios, "targets": rows}
+    vector, every = known.get("vector_env_256"), known.get("vector_env_256_all")
+    ratios = {k: vector / v for k, v in known.items() if vector and not k.startswith("vector")}
+    peer = known.get("envpool_reacher_256_all")
+    all_cores = {"envpool_reacher_256_all": every / peer if every and peer else None}
+    return {
+        "lanes": LANES,
+        "cores": cores(),
+        "rates": rates,
+        "vector_env_over": ratios,
+        "all_cores_over": all_cores,
+        "targets": rows,
+    }
 
 
 def format_lines(interface: dict) -> list[str]:
@@ -176,4 +225,9 @@ def format_lines(interface: dict) -> list[str]:
             continue
         ratio = f"{over[label]:13.2f}x" if label in over else f"{'-':>14s}"
         lines.append(f"  {label:32s}{row['rate']:13,.0f}{ratio}")
+    every = interface["all_cores_over"]["envpool_reacher_256_all"]
+    if every is not None:
+        lines.append(
+            f"  on {interface['cores']} cores: vector env / EnvPool Reacher-v5 {every:.2f}x"
+        )
     return lines

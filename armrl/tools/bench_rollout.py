@@ -14,8 +14,8 @@ rewards (PyBullet's row has the same convention).
 
 Each batch is measured on one thread and on every usable core (``nthread`` of
 :func:`armrl.sim.threads.cores`), beside armrl's torque step of the same batch on the same
-number of threads (``BatchSim(threads=...)``, which keeps a batch under 64 lanes on one
-thread).
+number of threads (``BatchSim(threads=...)``, which keeps a batch of fewer than
+``2 * MIN_LANES_PER_THREAD`` lanes on one thread, :mod:`armrl.sim.planar`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import numpy as np
 from armrl.model.scene import Scene
 from armrl.sim.threads import cores
 
-BATCHES = (32, 256)
+BATCHES = (32, 256, 2048)  # 2048: where armrl's step splits over 2 threads
 THREADS = (1, 0)  # one thread, and 0: every usable core
 CHUNK = 256  # arm control-steps per call, as the simulator cases: CHUNK // B steps of B arms
 
@@ -110,7 +110,7 @@ def cases(
         log(f"mujoco rollout: skipped ({exc})")
         return [], [], {"skipped": f"ImportError: {exc}"}
     mj = [RolloutCase(scene, b, t, torques) for b in BATCHES for t in THREADS]
-    ours = [armrl_case(b, t) for b in BATCHES for t in THREADS if t != 1]
+    ours = [armrl_case(b, t) for b in BATCHES for t in THREADS]
     return mj, ours, None
 
 
@@ -122,11 +122,8 @@ def result(mj: list, ours: list, best: dict[str, float], skipped: dict | None) -
     from importlib import metadata
 
     rows = []
-    ours_by = {c.info["batch"]: c for c in ours}
-    for c in mj:
-        b, t = c.info["batch"], c.info["threads"]
-        label = f"simulator_numba_torque_{b}" if t == 1 else ours_by[b].label
-        rate = best[c.label]
+    for c, armrl in zip(mj, ours, strict=True):  # both in the order of BATCHES x THREADS
+        label, rate = armrl.label, best[c.label]
         rows.append(
             {
                 **c.info,
