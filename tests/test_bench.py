@@ -130,7 +130,8 @@ def test_envpool_is_measured_or_skipped_and_the_all_core_ratio_follows(result):
     assert rows["vector_env_256_all"]["rate"] > 0 and interface["cores"] >= 1
     if "skipped" in rows["envpool_reacher_256"]:
         assert "skipped" in rows["envpool_reacher_256_all"] and every is None
-        assert "envpool_reacher_256: skipped" in bench.format_table(result)
+        lines = bench.format_table(result).splitlines()
+        assert any(line.split()[:2] == ["envpool_reacher_256", "skipped"] for line in lines)
     else:
         peer = rows["envpool_reacher_256_all"]["rate"]
         assert every == pytest.approx(rows["vector_env_256_all"]["rate"] / peer, rel=1e-12)
