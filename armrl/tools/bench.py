@@ -46,7 +46,7 @@ What is measured (all in this process, on this machine)
    ``Reacher-v5``; with the issue's targets.
 6. **MuJoCo's batched rollout** (:mod:`armrl.tools.bench_rollout`): ``mujoco.rollout`` of
    the same arm, converted by MuJoCo's URDF compiler, with the same time step, substeps
-   and torques, 32 and 256 arms on one thread and on every core, beside armrl's torque
+   and torques, 32, 256 and 2048 arms on one thread and on every core, beside armrl's torque
    step of the same batch on the same threads.  Skipped without ``mujoco``.
 7. **Ratios** of every training and simulator rate to the peers', the issue's targets
    (training with 32 lanes >= 10x Reacher, with 1 lane >= 1x Reacher; simulator with
