@@ -166,4 +166,4 @@ def test_a_cold_kernel_cache_is_announced_once(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(fused, "compiled", lambda agent: False)  # as with an empty cache
     assert main([*argv, "--out", str(tmp_path / "cold")]) == 0
     err = capsys.readouterr().err
-    assert "armrl train: compiling the Q training kernel" in err and "about 20 s" in err
+    assert "armrl train: compiling the Q training kernel" in err and "about 15 s" in err

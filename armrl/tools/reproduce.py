@@ -35,6 +35,7 @@ from armrl.errors import ConfigError
 from armrl.learn.agents import select_lanes
 from armrl.model.data import resolve
 from armrl.model.scene import Scene, load_scene
+from armrl.tools.precompile import Precompiler
 from armrl.tools.report import (
     fig2_trajectories,
     fig3_learning,
@@ -324,49 +325,53 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     results, trained = {}, {}
-    for name, config in configs.items():
-        run_dir = out / "runs" / name
-        kept = finished_run(run_dir, config, rule) if resume else None
-        if kept is not None:
-            config, rows, agent = kept[0], kept[1], load_agents(run_dir, kept[0], scene)
-            log(f"{name:8s} kept: {config.cycles} cycles already trained in {run_dir}")
-            greedy = evaluate(scene, agent, config.control, greedy_trials, greedy=True)
-            seconds = json.loads((run_dir / "summary.json").read_text())["wall_seconds"]
-            results[name] = {"rows": rows, "greedy": greedy, "trials": trials,
-                             "memory": agent.memory_bytes, "fill": agent.fill(),
-                             "seconds": seconds}  # fmt: skip
-            trained[name] = (agent, config.control)
-            continue
-        trainer = Trainer(config, scene=scene)
-        if trainer.compiling():
-            log(f"{name:8s} {COMPILE_NOTICE.format(kind=trainer.agent.kind.upper())}")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        means: list[float] = []
-        while not means or not _done(means, rule):
-            rows = trainer.run_cycle()
-            means.append(float(np.mean([r["successes"] for r in rows])))
-            steps = np.mean([r["mean_steps"] for r in rows])
-            log(
-                f"{name:8s} cycle {trainer.cycle:3d}  successes {means[-1]:7.1f}/{trials}  "
-                f"steps/trial {steps:6.2f}  ({time.perf_counter() - started:6.1f} s)"
-            )
-        trainer.config = config = replace(config, cycles=trainer.cycle)  # as the budget ran it
-        write_config(run_dir, config)
-        write_metrics(run_dir, trainer.rows)
-        write_agents(run_dir, trainer)
-        seconds = time.perf_counter() - t0
-        write_summary(run_dir, trainer, seconds)
-        greedy = evaluate(scene, trainer.agent, config.control, greedy_trials, greedy=True)
-        results[name] = {
-            "rows": trainer.rows,
-            "greedy": greedy,
-            "trials": trials,
-            "memory": trainer.agent.memory_bytes,
-            "fill": trainer.agent.fill(),
-            "seconds": seconds,
-        }
-        trained[name] = (trainer.agent, config.control)
+    # the first run after an install: later kernels compile on another core meanwhile
+    with Precompiler(list(configs.values()), log) as precompiler:
+        for name, config in configs.items():
+            run_dir = out / "runs" / name
+            kept = finished_run(run_dir, config, rule) if resume else None
+            if kept is not None:
+                config, rows, agent = kept[0], kept[1], load_agents(run_dir, kept[0], scene)
+                log(f"{name:8s} kept: {config.cycles} cycles already trained in {run_dir}")
+                precompiler.wait(config.agent.kind)
+                greedy = evaluate(scene, agent, config.control, greedy_trials, greedy=True)
+                seconds = json.loads((run_dir / "summary.json").read_text())["wall_seconds"]
+                results[name] = {"rows": rows, "greedy": greedy, "trials": trials,
+                                 "memory": agent.memory_bytes, "fill": agent.fill(),
+                                 "seconds": seconds}  # fmt: skip
+                trained[name] = (agent, config.control)
+                continue
+            trainer = Trainer(config, scene=scene)
+            precompiler.wait(config.agent.kind)
+            if trainer.compiling():
+                log(f"{name:8s} {COMPILE_NOTICE.format(kind=trainer.agent.kind.upper())}")
+            run_dir.mkdir(parents=True, exist_ok=True)
+            t0 = time.perf_counter()
+            means: list[float] = []
+            while not means or not _done(means, rule):
+                rows = trainer.run_cycle()
+                means.append(float(np.mean([r["successes"] for r in rows])))
+                steps = np.mean([r["mean_steps"] for r in rows])
+                log(
+                    f"{name:8s} cycle {trainer.cycle:3d}  successes {means[-1]:7.1f}/{trials}  "
+                    f"steps/trial {steps:6.2f}  ({time.perf_counter() - started:6.1f} s)"
+                )
+            trainer.config = config = replace(config, cycles=trainer.cycle)  # as the budget ran it
+            write_config(run_dir, config)
+            write_metrics(run_dir, trainer.rows)
+            write_agents(run_dir, trainer)
+            seconds = time.perf_counter() - t0
+            write_summary(run_dir, trainer, seconds)
+            greedy = evaluate(scene, trainer.agent, config.control, greedy_trials, greedy=True)
+            results[name] = {
+                "rows": trainer.rows,
+                "greedy": greedy,
+                "trials": trials,
+                "memory": trainer.agent.memory_bytes,
+                "fill": trainer.agent.fill(),
+                "seconds": seconds,
+            }
+            trained[name] = (trainer.agent, config.control)
     rows = table2_rows(results)
     write_table2(out, rows, trials, greedy_trials)
     write_metrics(out, [row for res in results.values() for row in res["rows"]])

@@ -299,10 +299,11 @@ def supported(sim: BatchSim, agent) -> bool:
     return sim.stepper is not None and type(agent) in (AHCAgent, QAgent)
 
 
-def compiled(agent: AHCAgent | QAgent) -> bool:
-    """Whether the kernel of ``agent``'s learner is in numba's cache (:func:`armrl.jit.cached`):
-    if not, the first :func:`run_lanes` call compiles it, which takes seconds."""
-    return cached(ahc_steps if isinstance(agent, AHCAgent) else q_steps)
+def compiled(kind: str) -> bool:
+    """Whether the kernel of the learner ``kind`` (``"ahc"`` or ``"q"``, an agent's ``kind``)
+    is in numba's cache (:func:`armrl.jit.cached`): if not, the first :func:`run_lanes` call
+    with such an agent compiles it, which takes seconds."""
+    return cached({"ahc": ahc_steps, "q": q_steps}[kind])
 
 
 def run_lanes(

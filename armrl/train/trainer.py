@@ -44,11 +44,12 @@ from armrl.train.loop import (
 )
 from armrl.train.presets import TrainConfig
 
-# measured on an idle 2-core machine: 17 s for AHC, 16 s for Q, 1 s for the other control
-# mode of the same learner (docs/performance.md)
+# measured with an empty cache on the idle 2-core VM (2026-12-23), whole `armrl train EXP
+# --trials 2 --cycles 1` runs: 16.1 s for AHC-POS, 18.5 s for Q-POS, then 1.5 s and 1.2 s
+# for the other control mode of the same learner (docs/performance.md)
 COMPILE_NOTICE = (
     "compiling the {kind} training kernel: once after armrl is installed or edited, about "
-    "20 s on 2 cores (longer on a busy machine); later runs load it from numba's cache"
+    "15 s on an idle core (longer on a busy machine); later runs load it from numba's cache"
 )
 METRIC_COLUMNS = (
     "experiment",
@@ -104,7 +105,7 @@ class Trainer:
     def compiling(self) -> bool:
         """Whether the next cycle first compiles this learner's training kernel: the first
         run after armrl is installed or edited (:data:`COMPILE_NOTICE`)."""
-        return fused.supported(self.sim, self.agent) and not fused.compiled(self.agent)
+        return fused.supported(self.sim, self.agent) and not fused.compiled(self.agent.kind)
 
     def run_cycle(
         self, on_step: Callable[[int, int], None] | None = None, every: int = 1
