@@ -35,12 +35,14 @@ records step by step) run the lanes in lockstep instead, which saves the per-lan
 set-up; without a callback the budget is unlimited.  A lane also stops when it has
 done its trials, or when it needs a new start and has used up its block of starts:
 those are drawn by numpy generators, so :meth:`armrl.sim.starts.StartSampler.reset` refills
-the block (once per 64 trials of a lane) and :func:`run_lanes` calls the kernel again.
+the block (once per 64 trials of a lane) and :func:`run_lanes` calls the kernel again: on
+each thread for its own lanes, one refill at a time, while the other threads' kernels run.
 """
 
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -328,9 +330,9 @@ def run_lanes(
     :data:`PIECES_PER_THREAD` ranges per thread of ``sim.threads``
     (:data:`MIN_LANES_PER_THREAD` lanes at least per range; one range for chunks under
     :data:`THREAD_CHUNK_STEPS` steps), each thread taking the next range's call as it
-    finishes one.  The results are the same for any split, unless a lane's action is
-    not finite: that ``ValueError`` stops its own range, while the others finish the
-    chunk.
+    finishes one, and refilling its lanes' starts itself.  The results are the same for
+    any split, unless a lane's action is not finite: that ``ValueError`` stops its own
+    range, while the others finish the chunk.
 
     Parameters
     ----------
@@ -369,27 +371,33 @@ def run_lanes(
     per_piece = [args] + [_thread_args(args, sim) for _ in split[1:]]
     chunk = max(int(every), 1) if on_step is not None else np.iinfo(np.int64).max
     left = np.full(sim.batch, chunk, dtype=np.int64)  # steps to the chunk's end, per lane
+    refilling = threading.Lock()  # the sampler's reference checks share coal and Pinocchio data
+
+    def piece(a: tuple, lo: int, hi: int, lane_major: bool) -> None:
+        """Lanes ``lo..hi - 1`` to the chunk's end, refilling their starts between calls
+        (while other threads' kernels run on): each lane's starts and ``v_start`` sums come
+        in the order they would on one thread."""
+        while True:
+            to_go = steps(*a, learn, greedy, lane_major, left, lo, hi)
+            waiting = lo + np.flatnonzero(pending[lo:hi])
+            if waiting.size:
+                with refilling:
+                    pending[waiting] = False
+                    sampler.reset(waiting)
+                    if learn:  # other lanes' values are computed mid-step too, and unused
+                        v_start[waiting] += agent.value(observe(sim, agent))[waiting]
+            if not to_go:  # no lane left that waited for new starts
+                return
+
     while True:
         lane_major = chunk >= LANE_MAJOR_STEPS
         # short chunks (a live view recording step by step) stay on one thread
         ranges = split if chunk >= THREAD_CHUNK_STEPS else [(0, sim.batch)]
-        to_go = sum(
-            run_all(
-                [
-                    functools.partial(steps, *a, learn, greedy, lane_major, left, lo, hi)
-                    for a, (lo, hi) in zip(per_piece, ranges, strict=False)
-                ],
-                workers,
-            )
-        )
-        if pending.any():
-            lanes = np.flatnonzero(pending)
-            pending[lanes] = False
-            sampler.reset(lanes)
-            if learn:
-                v_start[lanes] += agent.value(observe(sim, agent))[lanes]
-        if to_go:  # lanes that waited for new starts
-            continue
+        calls = [
+            functools.partial(piece, a, lo, hi, lane_major)
+            for a, (lo, hi) in zip(per_piece, ranges, strict=False)
+        ]
+        run_all(calls, workers)
         finished = not active.any()  # else the chunk is over
         if on_step is not None:
             chunk = next_call(on_step(int(trials.sum()), int(counts[:, SUCCESSES].sum())), every)
