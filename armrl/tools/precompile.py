@@ -56,11 +56,8 @@ def warm_up(configs: Sequence[TrainConfig], train: Sequence[str]) -> None:
     train
         The learner kinds whose training kernels to compile.
     """
-    done: set[str] = set()
-    for config in configs:
-        learner = config.agent.kind
-        if learner in train and learner not in done and not fused.compiled(learner):
-            done.add(learner)
+    for config in configs:  # once a kind's kernel is compiled here, compiled() says so
+        if config.agent.kind in train and not fused.compiled(config.agent.kind):
             trainer = Trainer(replace(config, seeds=1, trials=2, cycles=1, threads=1))
             trainer.run_cycle()
             evaluate(trainer.scene, trainer.agent, config.control, 1, greedy=True, threads=1)

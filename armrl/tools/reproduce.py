@@ -328,12 +328,12 @@ def reproduce(
     # the first run after an install: later kernels compile on another core meanwhile
     with Precompiler(list(configs.values()), log) as precompiler:
         for name, config in configs.items():
+            precompiler.wait(config.agent.kind)
             run_dir = out / "runs" / name
             kept = finished_run(run_dir, config, rule) if resume else None
             if kept is not None:
                 config, rows, agent = kept[0], kept[1], load_agents(run_dir, kept[0], scene)
                 log(f"{name:8s} kept: {config.cycles} cycles already trained in {run_dir}")
-                precompiler.wait(config.agent.kind)
                 greedy = evaluate(scene, agent, config.control, greedy_trials, greedy=True)
                 seconds = json.loads((run_dir / "summary.json").read_text())["wall_seconds"]
                 results[name] = {"rows": rows, "greedy": greedy, "trials": trials,
@@ -342,7 +342,6 @@ def reproduce(
                 trained[name] = (agent, config.control)
                 continue
             trainer = Trainer(config, scene=scene)
-            precompiler.wait(config.agent.kind)
             if trainer.compiling():
                 log(f"{name:8s} {COMPILE_NOTICE.format(kind=trainer.agent.kind.upper())}")
             run_dir.mkdir(parents=True, exist_ok=True)
