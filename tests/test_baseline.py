@@ -11,7 +11,15 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from armrl.cli import main  # noqa: E402
-from armrl.tools.baseline import BaselineConfig, Tally, is_baseline, read_baseline  # noqa: E402
+from armrl.errors import ConfigError  # noqa: E402
+from armrl.tools.baseline import (  # noqa: E402
+    BaselineConfig,
+    Tally,
+    is_baseline,
+    parse_setting,
+    read_baseline,
+    sb3_kwargs,
+)
 from armrl.train.runs import read_metrics  # noqa: E402
 from armrl.train.trainer import METRIC_COLUMNS  # noqa: E402
 
@@ -85,3 +93,34 @@ def test_bad_settings_and_foreign_folders_are_refused_before_any_work(tmp_path, 
     (out / "notes.txt").write_text("mine")
     assert main(["baseline", "ppo", "--steps", "10", "--out", str(out), "--force"]) == 2
     assert (out / "model-seed0.zip").exists() and "Nothing was deleted" in capsys.readouterr().err
+
+
+def test_settings_override_the_set_and_name_what_is_wrong(tmp_path, capsys):
+    """``--sb3 KEY=VALUE`` goes over the hyperparameter set into SB3's arguments, is
+    recorded in config.toml, and a bad one is refused before any work, naming it."""
+    config = BaselineConfig(
+        algorithm="ppo",
+        hyperparameters="zoo",
+        settings=("gamma=0.98", "policy_kwargs={net_arch=[32, 32]}"),
+    )
+    kwargs = sb3_kwargs(config)
+    assert kwargs["gamma"] == 0.98 and kwargs["n_steps"] == 512  # the rest stays RL-Zoo's
+    assert kwargs["policy_kwargs"] == {"net_arch": [32, 32]}
+    assert parse_setting(" n_steps = 1024") == ("n_steps", 1024)
+    for bad in ("gamma", "=1", "gamma=0.9.8", "2x=1"):
+        with pytest.raises(ConfigError, match="settings: .*expected KEY=VALUE"):
+            parse_setting(bad)
+    with pytest.raises(ConfigError, match="settings: 'gama' is not an argument of SB3's PPO"):
+        sb3_kwargs(BaselineConfig(algorithm="ppo", settings=("gama=0.9",)))
+    out = tmp_path / "bad"
+    assert main(["baseline", "ppo", "--sb3", "gama=0.9", "--out", str(out)]) == 2
+    assert "'gama' is not an argument" in capsys.readouterr().err and not out.exists()
+    out = tmp_path / "td3"
+    args = ["baseline", "td3", "--steps", "300", "--trials", "20", "--lanes", "1", "--out",
+            str(out), "--sb3", "learning_starts=50", "--sb3", "action_noise_std=0.2"]  # fmt: skip
+    assert main(args) == 0
+    assert "learning_starts=50, action_noise_std=0.2" in capsys.readouterr().out
+    assert read_baseline(out).settings == ("learning_starts=50", "action_noise_std=0.2")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sb3_kwargs"]["learning_starts"] == "50"
+    assert "NormalActionNoise" in summary["sb3_kwargs"]["action_noise"]

@@ -108,7 +108,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_baseline(args: argparse.Namespace) -> int:
     """``armrl baseline``: an SB3 algorithm on the task (:mod:`armrl.tools.baseline`)."""
     from armrl.config import from_table
-    from armrl.tools.baseline import BaselineConfig, train_baseline
+    from armrl.tools.baseline import BaselineConfig, sb3_kwargs, train_baseline
     from armrl.train.runs import RUN_FILE_NAMES, clear_run
 
     scene = args.scene or ""
@@ -125,10 +125,12 @@ def cmd_baseline(args: argparse.Namespace) -> int:
         "trials": args.trials,
         "threads": args.threads,
         "scene": scene,
+        "settings": args.sb3,
     }
     if args.max_torque is not None:
         table["max_torque"] = args.max_torque
     config = from_table(BaselineConfig, table)  # range checks, naming the key
+    sb3_kwargs(config)  # each setting an argument of the algorithm
     default = f"runs/{config.experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
     out = check_output(args.out or default, "--out", folder=True)
     if out.exists() and any(out.iterdir()):
@@ -141,8 +143,10 @@ def cmd_baseline(args: argparse.Namespace) -> int:
         for path in models:
             path.unlink()
         clear_run(out)
+    chosen = "".join(f", {text}" for text in config.settings)
     print(f"{config.experiment}: {config.seeds} seed(s) x {config.steps} env steps on "
-          f"{config.lanes} lanes, {config.hyperparameters} hyperparameters -> {out}")  # fmt: skip
+          f"{config.lanes} lanes, {config.hyperparameters} hyperparameters{chosen} "
+          f"-> {out}")  # fmt: skip
     train_baseline(out, config)
     return 0
 

@@ -213,6 +213,14 @@ def _baseline(sub) -> None:
         default="default",
         help="SB3's defaults, or RL-Zoo's settings",
     )
+    p.add_argument(
+        "--sb3",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an SB3 keyword argument over the --hyperparameters set, its value in TOML "
+        "(repeatable): --sb3 gamma=0.98 --sb3 'policy_kwargs={net_arch=[64, 64]}'",
+    )
     p.add_argument("--threads", type=POSITIVE, default=1, help="torch threads, and the VecEnv's")
     p.add_argument(
         "--max-torque",

@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 import json
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -87,11 +89,40 @@ class BaselineConfig:
     max_torque: float | None = field(
         None, gt=0.0, doc="Nm of a torque action of 1 (default the scene's; written resolved)"
     )
+    settings: tuple[str, ...] = field(
+        (), doc="SB3 keyword arguments over the hyperparameter set: KEY=VALUE, a TOML value"
+    )
+
+    def __post_init__(self) -> None:
+        for text in self.settings:
+            parse_setting(text)
 
     @property
     def experiment(self) -> str:
         """``sac-tor``, ``ppo-pos``, ...: the name in ``metrics.csv``."""
         return f"{self.algorithm}-{'tor' if self.control == 'torque' else 'pos'}"
+
+
+def parse_setting(text: str) -> tuple[str, Any]:
+    """``("gamma", 0.98)`` of ``"gamma=0.98"``: a keyword argument of the SB3 algorithm and
+    its value in TOML (``net_arch=[64, 64]``, ``policy_kwargs={net_arch=[64, 64]}``).
+
+    Raises
+    ------
+    armrl.ConfigError
+        Naming ``settings`` and the text, if it is not ``KEY=VALUE`` with a TOML value.
+    """
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    try:
+        if not (sep and key.isidentifier()):
+            raise ValueError("no KEY=")
+        return key, tomllib.loads(f"value = {value}")["value"]
+    except (ValueError, tomllib.TOMLDecodeError):
+        raise ConfigError(
+            f"settings: {text!r}: expected KEY=VALUE with a TOML value "
+            "(gamma=0.98, n_steps=1024, policy_kwargs={net_arch=[64, 64]})"
+        ) from None
 
 
 def is_baseline(run: Path) -> bool:
@@ -110,8 +141,27 @@ def read_baseline(run: Path) -> BaselineConfig:
 
 
 def sb3_kwargs(config: BaselineConfig) -> dict[str, Any]:
-    """The keyword arguments of the SB3 algorithm (beyond policy, env and seed)."""
+    """The keyword arguments of the SB3 algorithm (beyond policy, env and seed): the
+    hyperparameter set's, then ``settings`` over them.
+
+    Raises
+    ------
+    armrl.ConfigError
+        For a setting that is not an argument of the algorithm, naming it.
+    """
+    import stable_baselines3
+
     kwargs = dict(HYPERPARAMETERS[config.hyperparameters][config.algorithm])
+    cls = getattr(stable_baselines3, config.algorithm.upper())
+    known = set(inspect.signature(cls).parameters) - {"policy", "env", "seed"}
+    for text in config.settings:
+        key, value = parse_setting(text)
+        if key not in known | {"action_noise_std"}:
+            raise ConfigError(
+                f"settings: {key!r} is not an argument of SB3's {cls.__name__} "
+                f"(nor action_noise_std); it takes {', '.join(sorted(known))}"
+            )
+        kwargs[key] = value
     std = kwargs.pop("action_noise_std", None)
     if std is not None:
         from stable_baselines3.common.noise import NormalActionNoise
