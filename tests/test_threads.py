@@ -56,18 +56,22 @@ def _train(experiment: str, threads: int, lanes: int = 12):
     config = preset(experiment, seeds=lanes, trials=60, cycles=3, threads=threads)
     trainer = Trainer(config)
     trainer.run_cycle()
-    trainer.run_cycle(lambda trials, successes: None, 100)  # chunks of 100 steps, split
+    heard = []  # chunks of 100 steps: 3 pieces on threads that do not wait for each other
+    trainer.run_cycle(lambda trials, successes: heard.append((trials, successes)), 100)
     trainer.run_cycle(lambda trials, successes: None, 1)  # lockstep, as a live view records
-    return trainer
+    return trainer, heard
 
 
 @pytest.mark.parametrize("experiment", ["ahc-tor", "q-pos"])
 def test_training_and_evaluation_are_the_same_on_any_number_of_threads(experiment):
-    one = _train(experiment, threads=1)
+    one, heard = _train(experiment, threads=1)
+    assert len(heard) > 5  # the last call hears the second cycle's totals
+    assert heard[-1] == (12 * 60, sum(row["successes"] for row in one.rows[12:24]))
     for threads in (2, 3):
-        other = _train(experiment, threads)
+        other, other_heard = _train(experiment, threads)
         assert other.sim.threads == threads
         assert other.rows == one.rows
+        assert other_heard == heard  # the totals lockstep has after every 100 steps
         for key, value in one.agent.state().items():
             np.testing.assert_array_equal(other.agent.state()[key], value, err_msg=key)
         np.testing.assert_array_equal(other.sim.q, one.sim.q)
@@ -135,3 +139,22 @@ def test_a_cap_holds_within_its_block_only():
     with capped(3):
         assert resolve(8) == 3 and resolve(2) == 2
     assert resolve(0) == cores() and resolve(5) == 5
+
+
+def test_threads_that_do_not_wait_hear_one_answer_and_stop_on_an_error():
+    """On threads the pieces run on between calls: an ``on_step`` that asks for another
+    spacing is refused, and an exception from it ends the cycle on every thread."""
+    trainer = Trainer(preset("ahc-tor", seeds=12, trials=60, cycles=1, threads=2))
+    with pytest.raises(ValueError, match="every 100 steps"):
+        trainer.run_cycle(lambda trials, successes: 7, 100)
+    trainer = Trainer(preset("ahc-tor", seeds=12, trials=60, cycles=1, threads=2))
+    calls = []
+
+    def interrupt(trials: int, successes: int) -> None:
+        calls.append(trials)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        trainer.run_cycle(interrupt, 100)
+    assert len(calls) == 2 and trainer.cycle == 0  # no call after the error's

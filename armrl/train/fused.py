@@ -30,13 +30,15 @@ other, each until its budget is used up (lane-major order: lanes are independent
 the order changes nothing but the cache, where one lane's weights stay).  At each
 call every lane has taken exactly as many steps as in lockstep, so the callback sees
 the batch (totals, and any lane's angles, step and final state) as the Python loop
-shows it.  Calls fewer than :data:`LANE_MAJOR_STEPS` steps apart (a live view that
-records step by step) run the lanes in lockstep instead, which saves the per-lane
-set-up; without a callback the budget is unlimited.  A lane also stops when it has
+shows it (on one thread; on several, the pieces of lanes run on without waiting at a
+call, and only its totals are lockstep's: :func:`run_lanes`).  Calls fewer than
+:data:`LANE_MAJOR_STEPS` steps apart (a live view that records step by step) run the
+lanes in lockstep instead, which saves the per-lane set-up; without a callback the
+budget is unlimited on one thread.  A lane also stops when it has
 done its trials, or when it needs a new start and has used up its block of starts:
 those are drawn by numpy generators, so :meth:`armrl.sim.starts.StartSampler.reset` refills
 the block (once per 64 trials of a lane) and :func:`run_lanes` calls the kernel again: on
-each thread for its own lanes, one refill at a time, while the other threads' kernels run.
+the thread that runs the lanes, one refill at a time, while the other threads' kernels run.
 """
 
 from __future__ import annotations
@@ -74,6 +76,9 @@ LANE_MAJOR_STEPS = 2
 # hand-over to the pool, about 20 microseconds, would cost more than it saves
 MIN_LANES_PER_THREAD = 4
 THREAD_CHUNK_STEPS = 64
+# without on_step, lanes over threads run in chunks of this many steps a piece, so that at
+# the end no thread waits long for another's last piece
+PIECE_STEPS = 2000
 # pieces of lanes per thread: a lane's trials take unequal time, so threads that take
 # the next piece as they finish one wait less for the slowest (docs/performance.md)
 PIECES_PER_THREAD = 4
@@ -270,6 +275,91 @@ def q_steps(
     )  # fmt: skip
 
 
+class _Pieces:
+    """Pieces of lanes run chunk by chunk on threads that do not wait for each other (the
+    path of :func:`run_lanes` with lanes over threads).  A thread that has run a piece's
+    chunk takes the free piece furthest behind, so the pieces keep about in step and no
+    thread waits at a chunk's end for another's last piece.  ``on_step`` hears the totals
+    after chunk ``m``, summed over the pieces' own (those lockstep has after ``m`` chunks),
+    once every piece has run it or ended, from the thread that ran the last of them.
+
+    Parameters
+    ----------
+    ranges
+        The pieces' ``(lo, hi)`` lanes.
+    chunks
+        For each piece, a call that runs its lanes to the end of their chunk.
+    chunk
+        Control steps of a chunk.
+    left
+        ``(B,)`` steps each lane has left in its chunk (reset for a piece after its chunk).
+    loop
+        The loop's arrays.
+    on_step
+        :func:`run_lanes`'s, or ``None``; it must answer ``None`` or ``chunk``.
+    """
+
+    def __init__(self, ranges, chunks, chunk: int, left, loop: LoopState, on_step) -> None:
+        self.ranges, self.chunks, self.chunk, self.left = ranges, chunks, chunk, left
+        self.loop, self.on_step = loop, on_step
+        self.lock = threading.Lock()
+        self.busy = [False] * len(ranges)
+        self.ended = [False] * len(ranges)
+        self.totals: list[list[tuple[int, int]]] = [[] for _ in ranges]  # after each chunk
+        self.heard = 0  # chunks whose end on_step has heard
+        self.stopped = False  # an exception on one thread: the others stop after their chunk
+
+    def work(self) -> None:
+        """One thread's share: chunks of free pieces, until none is left to take."""
+        k = self._take()
+        while k is not None:
+            lo, hi = self.ranges[k]
+            try:
+                self.chunks[k]()
+                loop = self.loop
+                total = (int(loop.trials[lo:hi].sum()), int(loop.counts[lo:hi, SUCCESSES].sum()))
+                self.left[lo:hi] = self.chunk
+                with self.lock:
+                    self.busy[k], self.ended[k] = False, not loop.active[lo:hi].any()
+                    self.totals[k].append(total)
+                    self._tell()
+            except BaseException:
+                with self.lock:
+                    self.stopped = True
+                raise
+            k = self._take()
+
+    def _take(self) -> int | None:
+        """The free piece with the fewest chunks run, marked busy; ``None`` if every piece
+        has ended or is taken by another thread (the threads left then outnumber them)."""
+        with self.lock:
+            pairs = enumerate(zip(self.busy, self.ended, strict=True))
+            free = [k for k, (busy, ended) in pairs if not (busy or ended)]
+            if self.stopped or not free:
+                return None
+            k = min(free, key=lambda j: len(self.totals[j]))
+            self.busy[k] = True
+            return k
+
+    def _tell(self) -> None:
+        """Call ``on_step`` for each chunk that every piece has now run or ended in, in
+        order (under the lock)."""
+        if self.on_step is None:
+            return
+        runs = [len(t) for t in self.totals]
+        while self.heard < max(runs) and all(
+            r > self.heard or e for r, e in zip(runs, self.ended, strict=True)
+        ):
+            last = [t[min(self.heard, len(t) - 1)] for t in self.totals]  # an ended piece's last
+            self.heard += 1
+            answer = self.on_step(sum(t for t, _ in last), sum(s for _, s in last))
+            if next_call(answer, self.chunk) != self.chunk:
+                raise ValueError(
+                    f"on_step answered {answer!r}, but with the lanes over threads it is called "
+                    f"every {self.chunk} steps (every < {THREAD_CHUNK_STEPS} keeps one thread)"
+                )
+
+
 def _scratch(sim: BatchSim, inputs: int) -> Scratch:
     """Fresh :class:`Scratch` for a batch whose learners take ``inputs`` inputs."""
     b, n = sim.batch, sim.n
@@ -325,14 +415,21 @@ def run_lanes(
 
     The lanes must stand at their trials' starts.  Exactly what
     :func:`armrl.train.loop.step_loop` does with the same arguments, and ``on_step``
-    sees what it sees (see the module docstring), in one kernel call per block of
-    starts or, with ``on_step``, per ``every`` steps; the lanes split into
-    :data:`PIECES_PER_THREAD` ranges per thread of ``sim.threads``
-    (:data:`MIN_LANES_PER_THREAD` lanes at least per range; one range for chunks under
-    :data:`THREAD_CHUNK_STEPS` steps), each thread taking the next range's call as it
-    finishes one, and refilling its lanes' starts itself.  The results are the same for
-    any split, unless a lane's action is not finite: that ``ValueError`` stops its own
-    range, while the others finish the chunk.
+    hears what it hears (see the module docstring), in one kernel call per block of
+    starts or, with ``on_step``, per ``every`` steps.  On more than one thread of
+    ``sim.threads`` the lanes split into :data:`PIECES_PER_THREAD` pieces per thread
+    (:data:`MIN_LANES_PER_THREAD` lanes at least a piece), each run in chunks of ``every``
+    steps (:data:`PIECE_STEPS` without ``on_step``) by whichever thread is free, which
+    also refills the piece's starts: no thread waits for another at a chunk's end
+    (:class:`_Pieces`).  ``on_step`` then hears the same totals, from the thread that ran
+    a chunk's last piece, but other pieces may be further on (the lanes' arrays are not
+    as lockstep shows them at the call), and it must answer ``None`` or ``every``.  With
+    ``every`` under :data:`THREAD_CHUNK_STEPS` (a live view's calls) every call sees the
+    lanes as lockstep shows them: its chunks run on one thread, and those of
+    :data:`THREAD_CHUNK_STEPS` steps or more that it asks for by its answer on all, which
+    wait for each other at the call.  The results are the same for any split, unless a
+    lane's action is not finite: that ``ValueError`` stops its own piece, and the others
+    stop at their chunk's end.
 
     Parameters
     ----------
@@ -389,6 +486,17 @@ def run_lanes(
             if not to_go:  # no lane left that waited for new starts
                 return
 
+    if workers > 1 and chunk >= THREAD_CHUNK_STEPS:  # the pieces run on, each at its pace
+        if on_step is None:
+            chunk = PIECE_STEPS
+            left[:] = chunk
+        chunks = [
+            functools.partial(piece, a, lo, hi, True)
+            for a, (lo, hi) in zip(per_piece, split, strict=True)
+        ]
+        pieces = _Pieces(split, chunks, chunk, left, loop, on_step)
+        run_all([pieces.work] * workers, workers)
+        return
     while True:
         lane_major = chunk >= LANE_MAJOR_STEPS
         # short chunks (a live view recording step by step) stay on one thread
