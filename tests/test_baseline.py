@@ -121,6 +121,8 @@ def test_settings_override_the_set_and_name_what_is_wrong(tmp_path, capsys):
     assert main(args) == 0
     assert "learning_starts=50, action_noise_std=0.2" in capsys.readouterr().out
     assert read_baseline(out).settings == ("learning_starts=50", "action_noise_std=0.2")
+    assert read_baseline(out).label == "td3-tor (default, learning_starts=50, action_noise_std=0.2)"
+    assert BaselineConfig(algorithm="ppo", control="position").label == "ppo-pos"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["sb3_kwargs"]["learning_starts"] == "50"
     assert "NormalActionNoise" in summary["sb3_kwargs"]["action_noise"]

@@ -102,6 +102,14 @@ class BaselineConfig:
         """``sac-tor``, ``ppo-pos``, ...: the name in ``metrics.csv``."""
         return f"{self.algorithm}-{'tor' if self.control == 'torque' else 'pos'}"
 
+    @property
+    def label(self) -> str:
+        """The experiment, with the hyperparameters where they are not SB3's defaults:
+        ``ppo-pos``, ``ppo-pos (zoo, learning_rate=0.0003)``."""
+        if self.hyperparameters == "default" and not self.settings:
+            return self.experiment
+        return f"{self.experiment} ({', '.join((self.hyperparameters, *self.settings))})"
+
 
 def parse_setting(text: str) -> tuple[str, Any]:
     """``("gamma", 0.98)`` of ``"gamma=0.98"``: a keyword argument of the SB3 algorithm and

@@ -30,7 +30,7 @@ def curves(run: Path) -> dict:
     rows = read_metrics(run)
     summary = json.loads((run / "summary.json").read_text())
     baseline = is_baseline(run)
-    name = read_baseline(run).experiment if baseline else read_config(run).experiment
+    name = read_baseline(run).label if baseline else read_config(run).experiment
     seeds: dict[int, dict[str, np.ndarray]] = {}
     for seed in sorted({int(r["seed"]) for r in rows}):
         mine = [r for r in rows if int(r["seed"]) == seed]
