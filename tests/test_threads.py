@@ -142,19 +142,34 @@ def test_a_cap_holds_within_its_block_only():
 
 
 def test_threads_that_do_not_wait_hear_one_answer_and_stop_on_an_error():
-    """On threads the pieces run on between calls: an ``on_step`` that asks for another
-    spacing is refused, and an exception from it ends the cycle on every thread."""
-    trainer = Trainer(preset("ahc-tor", seeds=12, trials=60, cycles=1, threads=2))
+    """On threads the pieces run on between calls: the calls come on the caller's thread,
+    an answer that asks for another spacing is refused (but the last call's, unheard as in
+    step_loop), and an exception from the callback ends the cycle on every thread, with
+    no call after it, whichever call raises it."""
+
+    def trainer() -> Trainer:
+        return Trainer(preset("ahc-tor", seeds=12, trials=60, cycles=1, threads=2))
+
     with pytest.raises(ValueError, match="every 100 steps"):
-        trainer.run_cycle(lambda trials, successes: 7, 100)
-    trainer = Trainer(preset("ahc-tor", seeds=12, trials=60, cycles=1, threads=2))
-    calls = []
+        trainer().run_cycle(lambda trials, successes: 7, 100)
+    callers = []
 
-    def interrupt(trials: int, successes: int) -> None:
-        calls.append(trials)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
+    def last_asks(trials: int, successes: int) -> int | None:
+        callers.append(threading.get_ident())
+        return 7 if trials == 12 * 60 else None
 
-    with pytest.raises(KeyboardInterrupt):
-        trainer.run_cycle(interrupt, 100)
-    assert len(calls) == 2 and trainer.cycle == 0  # no call after the error's
+    done = trainer()
+    done.run_cycle(last_asks, 100)
+    assert done.cycle == 1 and set(callers) == {threading.get_ident()} and len(callers) > 5
+    for stop_at in range(1, len(callers) + 1):
+        calls: list[int] = []
+
+        def interrupt(trials: int, successes: int, calls=calls, stop_at=stop_at) -> None:
+            calls.append(trials)
+            if len(calls) == stop_at:
+                raise KeyboardInterrupt
+
+        stopped = trainer()
+        with pytest.raises(KeyboardInterrupt):
+            stopped.run_cycle(interrupt, 100)
+        assert len(calls) == stop_at and stopped.cycle == 0  # no call after the error's

@@ -281,7 +281,9 @@ class _Pieces:
     chunk takes the free piece furthest behind, so the pieces keep about in step and no
     thread waits at a chunk's end for another's last piece.  ``on_step`` hears the totals
     after chunk ``m``, summed over the pieces' own (those lockstep has after ``m`` chunks),
-    once every piece has run it or ended, from the thread that ran the last of them.
+    once every piece has run it or ended; it is called on the caller's thread only (the
+    one that made this object), after its own chunks and at the end (:meth:`finish`), so
+    no pool thread runs it or waits for it.
 
     Parameters
     ----------
@@ -296,25 +298,27 @@ class _Pieces:
     loop
         The loop's arrays.
     on_step
-        :func:`run_lanes`'s, or ``None``; it must answer ``None`` or ``chunk``.
+        :func:`run_lanes`'s, or ``None``; it must answer ``None`` or ``chunk`` (but at the
+        last call, whose answer is not heard).
     """
 
     def __init__(self, ranges, chunks, chunk: int, left, loop: LoopState, on_step) -> None:
         self.ranges, self.chunks, self.chunk, self.left = ranges, chunks, chunk, left
         self.loop, self.on_step = loop, on_step
+        self.caller = threading.get_ident()
         self.lock = threading.Lock()
         self.busy = [False] * len(ranges)
         self.ended = [False] * len(ranges)
         self.totals: list[list[tuple[int, int]]] = [[] for _ in ranges]  # after each chunk
-        self.heard = 0  # chunks whose end on_step has heard
+        self.heard = 0  # chunks whose end is due to be told
+        self.due: list[tuple[int, int, bool]] = []  # calls to make: trials, successes, last
         self.stopped = False  # an exception on one thread: the others stop after their chunk
 
     def work(self) -> None:
         """One thread's share: chunks of free pieces, until none is left to take."""
-        k = self._take()
-        while k is not None:
-            lo, hi = self.ranges[k]
-            try:
+        try:
+            while (k := self._take()) is not None:
+                lo, hi = self.ranges[k]
                 self.chunks[k]()
                 loop = self.loop
                 total = (int(loop.trials[lo:hi].sum()), int(loop.counts[lo:hi, SUCCESSES].sum()))
@@ -322,12 +326,17 @@ class _Pieces:
                 with self.lock:
                     self.busy[k], self.ended[k] = False, not loop.active[lo:hi].any()
                     self.totals[k].append(total)
-                    self._tell()
-            except BaseException:
-                with self.lock:
-                    self.stopped = True
-                raise
-            k = self._take()
+                    self._queue()
+                if threading.get_ident() == self.caller:
+                    self.tell()
+        except BaseException:
+            self.stop()
+            raise
+
+    def stop(self) -> None:
+        """Let no thread take another chunk (after an exception)."""
+        with self.lock:
+            self.stopped = True
 
     def _take(self) -> int | None:
         """The free piece with the fewest chunks run, marked busy; ``None`` if every piece
@@ -341,19 +350,27 @@ class _Pieces:
             self.busy[k] = True
             return k
 
-    def _tell(self) -> None:
-        """Call ``on_step`` for each chunk that every piece has now run or ended in, in
-        order (under the lock)."""
-        if self.on_step is None:
-            return
+    def _queue(self) -> None:
+        """Queue a call for each chunk that every piece has now run or ended in, in order
+        (under the lock)."""
         runs = [len(t) for t in self.totals]
         while self.heard < max(runs) and all(
             r > self.heard or e for r, e in zip(runs, self.ended, strict=True)
         ):
             last = [t[min(self.heard, len(t) - 1)] for t in self.totals]  # an ended piece's last
             self.heard += 1
-            answer = self.on_step(sum(t for t, _ in last), sum(s for _, s in last))
-            if next_call(answer, self.chunk) != self.chunk:
+            final = all(self.ended) and self.heard == max(runs)
+            self.due.append((sum(t for t, _ in last), sum(s for _, s in last), final))
+
+    def tell(self) -> None:
+        """Make the calls of ``on_step`` that are due (on the caller's thread)."""
+        while self.on_step is not None:
+            with self.lock:
+                if self.stopped or not self.due:
+                    return
+                trials, successes, final = self.due.pop(0)
+            answer = self.on_step(trials, successes)
+            if not final and next_call(answer, self.chunk) != self.chunk:
                 raise ValueError(
                     f"on_step answered {answer!r}, but with the lanes over threads it is called "
                     f"every {self.chunk} steps (every < {THREAD_CHUNK_STEPS} keeps one thread)"
@@ -413,23 +430,25 @@ def run_lanes(
 ) -> None:
     """Run the active lanes until each has ended ``target`` trials, in place.
 
-    The lanes must stand at their trials' starts.  Exactly what
-    :func:`armrl.train.loop.step_loop` does with the same arguments, and ``on_step``
-    hears what it hears (see the module docstring), in one kernel call per block of
-    starts or, with ``on_step``, per ``every`` steps.  On more than one thread of
-    ``sim.threads`` the lanes split into :data:`PIECES_PER_THREAD` pieces per thread
+    The lanes must stand at their trials' starts.  The same results as
+    :func:`armrl.train.loop.step_loop` with the same arguments, and ``on_step`` hears
+    the same totals (see the module docstring), on one thread in one kernel call per
+    block of starts or, with ``on_step``, per ``every`` steps.  On more than one thread
+    of ``sim.threads`` the lanes split into :data:`PIECES_PER_THREAD` pieces per thread
     (:data:`MIN_LANES_PER_THREAD` lanes at least a piece), each run in chunks of ``every``
     steps (:data:`PIECE_STEPS` without ``on_step``) by whichever thread is free, which
-    also refills the piece's starts: no thread waits for another at a chunk's end
-    (:class:`_Pieces`).  ``on_step`` then hears the same totals, from the thread that ran
-    a chunk's last piece, but other pieces may be further on (the lanes' arrays are not
-    as lockstep shows them at the call), and it must answer ``None`` or ``every``.  With
-    ``every`` under :data:`THREAD_CHUNK_STEPS` (a live view's calls) every call sees the
-    lanes as lockstep shows them: its chunks run on one thread, and those of
+    also refills the piece's starts: no thread waits for another's pieces at a chunk's
+    end (:class:`_Pieces`).  ``on_step`` is then called on this thread, between its own
+    chunks and at the end, with the totals of each chunk in order, while other pieces may
+    be further on (the lanes' arrays are not as lockstep shows them at the call); it must
+    answer ``None`` or ``every`` (the last call's answer is not heard, as in
+    :func:`~armrl.train.loop.step_loop`).  With ``every`` under
+    :data:`THREAD_CHUNK_STEPS` (a live view's calls) every call sees the lanes as
+    lockstep shows them: its chunks run on one thread, and those of
     :data:`THREAD_CHUNK_STEPS` steps or more that it asks for by its answer on all, which
     wait for each other at the call.  The results are the same for any split, unless a
-    lane's action is not finite: that ``ValueError`` stops its own piece, and the others
-    stop at their chunk's end.
+    lane's action is not finite or ``on_step`` raises: the exception stops its piece, the
+    others stop at their chunk's end, no call follows it, and it is raised here.
 
     Parameters
     ----------
@@ -449,7 +468,9 @@ def run_lanes(
     on_step
         Called with the totals of trials and successes after every ``every`` control
         steps and after the last one.  If it returns a positive integer ``k``, the next
-        call comes after ``k`` steps instead (a live view asks for 1 while it records).
+        call comes after ``k`` steps instead (a live view asks for 1 while it records);
+        on threads with ``every`` of :data:`THREAD_CHUNK_STEPS` or more, such an answer
+        is refused (``ValueError``).
     every
         Control steps between calls of ``on_step`` (1: every step).
     """
@@ -495,7 +516,12 @@ def run_lanes(
             for a, (lo, hi) in zip(per_piece, split, strict=True)
         ]
         pieces = _Pieces(split, chunks, chunk, left, loop, on_step)
-        run_all([pieces.work] * workers, workers)
+        try:
+            run_all([pieces.work] * workers, workers)
+        except BaseException:  # raised here while waiting (Ctrl-C): the others stop too
+            pieces.stop()
+            raise
+        pieces.tell()  # the calls due after the caller's last chunk
         return
     while True:
         lane_major = chunk >= LANE_MAJOR_STEPS

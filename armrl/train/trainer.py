@@ -115,8 +115,10 @@ class Trainer:
         ``on_step(trials, successes)`` is called after every ``every`` control steps (and
         after the cycle's last) with the totals over lanes so far in this cycle (for
         progress bars and live views); if it returns a positive integer ``k``, the next
-        call comes ``k`` steps later instead.  Calls are not free: one per step costs
-        about 8 microseconds per step in the compiled loop (:mod:`armrl.train.fused`).
+        call comes ``k`` steps later instead (refused with lanes over threads and
+        ``every`` of 64 steps or more: :func:`armrl.train.fused.run_lanes`).  Calls are
+        not free: one per step costs about 8 microseconds per step in the compiled loop
+        (:mod:`armrl.train.fused`).
         """
         cfg, sim, agent = self.config, self.sim, self.agent
         lanes = np.arange(cfg.seeds)
