@@ -339,14 +339,17 @@ class _Pieces:
             self.stopped = True
 
     def _take(self) -> int | None:
-        """The free piece with the fewest chunks run, marked busy; ``None`` if every piece
-        has ended or is taken by another thread (the threads left then outnumber them)."""
+        """The free piece with the fewest chunks run, marked busy, preferring one that is
+        not beside a busy piece (neighbouring pieces' lanes share cache lines of the
+        per-lane arrays, written at every step); ``None`` if every piece has ended or is
+        taken by another thread (the threads left then outnumber them)."""
         with self.lock:
             pairs = enumerate(zip(self.busy, self.ended, strict=True))
             free = [k for k, (busy, ended) in pairs if not (busy or ended)]
             if self.stopped or not free:
                 return None
-            k = min(free, key=lambda j: len(self.totals[j]))
+            near = {j + d for j, busy in enumerate(self.busy) if busy for d in (-1, 1)}
+            k = min(free, key=lambda j: (len(self.totals[j]), j in near, j))
             self.busy[k] = True
             return k
 
