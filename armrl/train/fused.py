@@ -282,7 +282,7 @@ class _Pieces:
     thread waits at a chunk's end for another's last piece.  ``on_step`` hears the totals
     after chunk ``m``, summed over the pieces' own (those lockstep has after ``m`` chunks),
     once every piece has run it or ended; it is called on the caller's thread only (the
-    one that made this object), after its own chunks and at the end (:meth:`finish`), so
+    one that made this object), after its own chunks and at the end (:meth:`tell`), so
     no pool thread runs it or waits for it.
 
     Parameters
@@ -316,11 +316,11 @@ class _Pieces:
 
     def work(self) -> None:
         """One thread's share: chunks of free pieces, until none is left to take."""
+        loop = self.loop
         try:
             while (k := self._take()) is not None:
                 lo, hi = self.ranges[k]
                 self.chunks[k]()
-                loop = self.loop
                 total = (int(loop.trials[lo:hi].sum()), int(loop.counts[lo:hi, SUCCESSES].sum()))
                 self.left[lo:hi] = self.chunk
                 with self.lock:
