@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import tomllib
 
 import numpy as np
@@ -10,18 +11,24 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+from stable_baselines3 import SAC  # noqa: E402
+
 from armrl.cli import main  # noqa: E402
+from armrl.envs import ArmEnv  # noqa: E402
 from armrl.errors import ConfigError  # noqa: E402
+from armrl.model.scene import load_scene  # noqa: E402
 from armrl.tools.baseline import (  # noqa: E402
     BaselineConfig,
     Tally,
+    evaluate_baseline,
     is_baseline,
     parse_setting,
     read_baseline,
     sb3_kwargs,
 )
+from armrl.tools.planner import evaluation_starts  # noqa: E402
 from armrl.train.runs import read_metrics  # noqa: E402
-from armrl.train.trainer import METRIC_COLUMNS  # noqa: E402
+from armrl.train.trainer import METRIC_COLUMNS, evaluation_rng  # noqa: E402
 
 
 def test_baseline_writes_run_files_that_evaluate_reads(tmp_path, capsys):
@@ -126,3 +133,57 @@ def test_settings_override_the_set_and_name_what_is_wrong(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["sb3_kwargs"]["learning_starts"] == "50"
     assert "NormalActionNoise" in summary["sb3_kwargs"]["action_noise"]
+
+
+def test_an_evaluation_env_meets_a_cmac_seeds_starts():
+    """An ArmEnv given ``evaluation_rng(seed, k)`` starts its trials where seed ``k`` of a
+    CMAC run's evaluation starts them, in order, past a refill of the start buffer."""
+    scene = load_scene(None)
+    for k in (0, 3):
+        env = ArmEnv(scene)
+        env.np_random = evaluation_rng(7, k)
+        starts = [env.reset()[0][0::2] for _ in range(100)]
+        np.testing.assert_array_equal(starts, evaluation_starts(scene, 100, seed=7, lane=k))
+
+
+def test_sac_runs_and_evaluate_gives_model_k_seed_ks_starts(tmp_path, capsys):
+    """A SAC run's rows carry its critic's values; ``evaluate_baseline`` runs model ``k``
+    from the starts of a CMAC run's seed ``k``, as a loop over those starts finds."""
+    out = tmp_path / "sac"
+    args = ["baseline", "sac", "--control", "position", "--steps", "300", "--seeds", "2",
+            "--lanes", "1", "--trials", "20", "--out", str(out),
+            "--sb3", "learning_starts=50"]  # fmt: skip
+    assert main(args) == 0
+    rows = read_metrics(out)
+    assert rows and all(np.isfinite(r["v_start"]) for r in rows)
+    trials = 25
+    result = evaluate_baseline(out, trials, greedy=True, seed=7)
+    scene = load_scene(None)
+    lengths = set()
+    for k in range(2):
+        model, env = SAC.load(out / f"model-seed{k}.zip", device="cpu"), ArmEnv(scene, "position")
+        ends = dict.fromkeys(("goal", "collision", "joint_limit", "timeout", "blowup"), 0)
+        steps = 0
+        for q in evaluation_starts(scene, trials, seed=7, lane=k):
+            obs, info = env.reset(options={"q": q})
+            while info["event"] is None:
+                obs, _, _, _, info = env.step(model.predict(obs, deterministic=True)[0])
+            ends[info["event"]] += 1
+            steps += info["steps"]
+            lengths.add(info["steps"])
+        counts = [result[key][k] for key in ("successes", "collisions", "joint_limits")]
+        assert counts + [result["timeouts"][k], result["blowups"][k]] == list(ends.values())
+        assert result["steps"][k] == steps
+    assert len(lengths) > 1  # the trials differ, so the starts are told apart
+
+
+def test_without_sb3_the_commands_say_how_to_install_it(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.toml").write_text('algorithm = "sac"\n')
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails
+    assert main(["baseline", "sac", "--out", str(tmp_path / "new")]) == 2
+    assert 'pip install "armrl[sb3]"' in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+    assert main(["evaluate", str(run), "--trials", "10"]) == 2
+    assert 'pip install "armrl[sb3]"' in capsys.readouterr().err

@@ -107,7 +107,8 @@ def test_ratios_are_the_quotients_of_the_rates(result):
 def test_the_interface_ratios_are_the_quotients_of_its_rates(result):
     interface = result["interface"]
     rates = {k: v["rate"] for k, v in interface["rates"].items() if "rate" in v}
-    assert {"vector_env_256", "batchsim_256", "sync_arm_env_256", "arm_env"} <= set(rates)
+    cases = {"vector_env_256", "batchsim_256", "sync_arm_env_256", "arm_env", "arm_env_make"}
+    assert cases <= set(rates)
     assert all(rate > 0 for rate in rates.values())
     rates["reacher"] = result["peers"]["reacher"].get("rate")
     for target in result["targets"][len(bench.TARGETS) :]:

@@ -13,7 +13,7 @@ pytest.importorskip("stable_baselines3")
 
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.env_checker import check_env  # noqa: E402
-from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecMonitor  # noqa: E402
 
 from armrl.sb3 import ArmVecEnv, make_vec_env  # noqa: E402
 
@@ -72,6 +72,24 @@ def test_sb3_env_checker_passes_on_the_lanes_env(control):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(armrl.ArmEnv(control=control), warn=True)
+
+
+def test_make_vec_env_is_reproducible_and_finite():
+    """Two VecEnvs of one seed run the same trials, another seed other ones, and SB3's
+    VecCheckNan finds no NaN or infinity in the actions, observations or rewards."""
+    envs = [VecCheckNan(make_vec_env(4, seed=5), raise_exception=True) for _ in range(2)]
+    first = [env.reset() for env in envs]
+    np.testing.assert_array_equal(*first)
+    assert not np.array_equal(make_vec_env(4, seed=6).reset(), first[0])
+    rng = np.random.default_rng(2)
+    dones = 0
+    for _ in range(200):
+        action = rng.uniform(-1, 1, (4, 2)).astype(np.float32)
+        a, b = (env.step(action) for env in envs)
+        for x, y in zip(a[:3], b[:3], strict=True):
+            np.testing.assert_array_equal(x, y)
+        dones += int(a[2].sum())
+    assert dones > 20
 
 
 def test_ppo_trains_on_make_vec_env():

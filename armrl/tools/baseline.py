@@ -13,7 +13,9 @@ A baseline run directory holds the files of an ``armrl train`` run, so that
     taken by the model as it is when the row ends; a CMAC run's is its critic at each start
     as the trial begins.
 ``summary.json``
-    Each seed's last block, the hyperparameters as SB3 got them, wall time and rates.
+    Each seed's last block, the keyword arguments armrl gave SB3 over its defaults
+    (``sb3_kwargs``: the hyperparameter set's, then ``settings``), SB3's and torch's
+    versions, wall time and rates.
 ``model-seed<K>.zip``
     SB3's saved model of each seed (not committed with the docs' runs: weights).
 
@@ -43,7 +45,7 @@ from armrl.errors import ConfigError
 from armrl.sim.events import COLLISION, EVENT_NAMES, JOINT_LIMIT
 from armrl.train.checkpoint import atomic_open
 from armrl.train.runs import write_metrics
-from armrl.train.trainer import METRIC_COLUMNS
+from armrl.train.trainer import METRIC_COLUMNS, evaluation_rng
 
 ALGORITHMS = ("sac", "ppo", "td3")
 COLUMNS = (*METRIC_COLUMNS, "env_steps", "wall_seconds")
@@ -133,6 +135,23 @@ def parse_setting(text: str) -> tuple[str, Any]:
         ) from None
 
 
+def import_sb3():
+    """The ``stable_baselines3`` module.
+
+    Raises
+    ------
+    armrl.ConfigError
+        Saying how to install it, if it is missing.
+    """
+    try:
+        import stable_baselines3
+    except ImportError:
+        raise ConfigError(
+            'SB3 baselines need Stable-Baselines3 and torch: pip install "armrl[sb3]"'
+        ) from None
+    return stable_baselines3
+
+
 def is_baseline(run: Path) -> bool:
     """Whether ``run``'s ``config.toml`` is a baseline's (it names an ``algorithm``)."""
     path = Path(run) / "config.toml"
@@ -157,10 +176,8 @@ def sb3_kwargs(config: BaselineConfig) -> dict[str, Any]:
     armrl.ConfigError
         For a setting that is not an argument of the algorithm, naming it.
     """
-    import stable_baselines3
-
     kwargs = dict(HYPERPARAMETERS[config.hyperparameters][config.algorithm])
-    cls = getattr(stable_baselines3, config.algorithm.upper())
+    cls = getattr(import_sb3(), config.algorithm.upper())
     known = set(inspect.signature(cls).parameters) - {"policy", "env", "seed"}
     for text in config.settings:
         key, value = parse_setting(text)
@@ -276,7 +293,7 @@ def _callback(tally: Tally, model_values):
 def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     """Train the baseline run ``out`` (created; its files are written as they come) and
     return its summary.  ``log`` hears a line per seed."""
-    import stable_baselines3
+    sb3 = import_sb3()
     import torch
 
     from armrl.sb3 import make_vec_env
@@ -291,7 +308,7 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     with atomic_open(out / "config.toml", "w") as fh:
         fh.write(tomli_w.dumps(to_table(config)))
-    cls = getattr(stable_baselines3, config.algorithm.upper())
+    cls = getattr(sb3, config.algorithm.upper())
     rows: list[dict] = []
     seeds: dict[str, Any] = {}
     total = time.perf_counter()
@@ -326,7 +343,7 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     summary = {
         "experiment": config.experiment,
         "algorithm": config.algorithm,
-        "sb3_version": stable_baselines3.__version__,
+        "sb3_version": sb3.__version__,
         "torch_version": torch.__version__,
         "hyperparameters": config.hyperparameters,
         "sb3_kwargs": {k: repr(v) for k, v in sb3_kwargs(config).items()},
@@ -344,23 +361,24 @@ def _write_metrics(out: Path, rows: list[dict]) -> None:
 
 
 def evaluate_baseline(
-    run: Path, trials: int, greedy: bool, seed: int = 12345, lanes: int = 50
+    run: Path, trials: int, greedy: bool, seed: int = 12345
 ) -> dict[str, np.ndarray]:
     """Each seed's saved model for ``trials`` trials without learning: per-seed arrays
     ``successes``, ``collisions``, ``joint_limits``, ``timeouts``, ``blowups``, ``steps``
     and ``mean_steps``, as :func:`armrl.train.trainer.evaluate` gives them for a CMAC run.
     ``greedy`` takes the policy's deterministic action (TD3's policy is deterministic
-    either way).  The starts come from ``lanes`` lanes seeded ``seed + lane``, each ending
-    ``trials / lanes`` trials: the same distribution as a CMAC run's evaluation, not the
-    same starts."""
-    import stable_baselines3
+    either way).
 
-    from armrl.sb3 import ArmVecEnv
+    Model ``k`` (the run's ``k``-th seed) runs its trials one after another in an
+    :class:`~armrl.envs.ArmEnv` whose starts come from
+    :func:`~armrl.train.trainer.evaluation_rng` ``(seed, k)``: the starts, in order, that
+    seed ``k`` of a CMAC run meets in ``armrl evaluate`` with the same ``seed``.
+    """
+    sb3 = import_sb3()
+    from armrl.envs import ArmEnv
 
     config = read_baseline(run)
-    cls = getattr(stable_baselines3, config.algorithm.upper())
-    lanes = min(lanes, trials)
-    quota = np.full(lanes, trials // lanes) + (np.arange(lanes) < trials % lanes)
+    cls = getattr(sb3, config.algorithm.upper())
     keys = ("successes", "collisions", "joint_limits", "timeouts", "blowups", "steps")
     result = {key: np.zeros(config.seeds) for key in keys}
     names = dict(zip(EVENT_NAMES[1:], ("successes", "collisions", "joint_limits",
@@ -370,15 +388,16 @@ def evaluate_baseline(
         if not path.is_file():
             raise ConfigError(f"{path}: no saved model (the docs' runs are committed without)")
         model = cls.load(path, device="cpu")
-        env = ArmVecEnv(lanes, config.scene or None, config.control, config.max_torque)
-        env.seed(seed)
-        obs, ended = env.reset(), np.zeros(lanes, dtype=np.int64)
-        while (ended < quota).any():
-            action, _ = model.predict(obs, deterministic=greedy)
-            obs, _, dones, infos = env.step(action)
-            for lane in np.flatnonzero(dones & (ended < quota)):
-                result[names[infos[lane]["event"]]][k] += 1
-                result["steps"][k] += infos[lane]["steps"]
-            ended += dones
+        env = ArmEnv(config.scene or None, config.control, config.max_torque)
+        env.np_random = evaluation_rng(seed, k)
+        for _ in range(trials):
+            obs, _ = env.reset()
+            ended = False
+            while not ended:
+                action, _ = model.predict(obs, deterministic=greedy)
+                obs, _, terminated, truncated, info = env.step(action)
+                ended = terminated or truncated
+            result[names[info["event"]]][k] += 1
+            result["steps"][k] += info["steps"]
     result["mean_steps"] = result["steps"] / trials
     return result

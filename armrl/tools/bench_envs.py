@@ -13,6 +13,8 @@ normalised action spaces of :mod:`armrl.envs.spaces`), restarting trials as they
 - ``sync_arm_env_256``: Gymnasium's ``SyncVectorEnv`` of 256 :class:`~armrl.envs.ArmEnv`
   (what ``make_vec`` built before the vector entry point);
 - ``arm_env``: one :class:`~armrl.envs.ArmEnv`, its resets included;
+- ``arm_env_make``: the same through ``gymnasium.make("armrl/TwoLinkReach-v0")``, with
+  the wrappers Gymnasium adds, as ``Reacher-v5`` is timed through ``gymnasium.make``;
 - ``reacher_sync_8``: ``SyncVectorEnv`` of 8 Gymnasium ``Reacher-v5`` (MuJoCo; skipped
   without it), the peer of the vector environment;
 - ``envpool_reacher_256``: EnvPool's ``Reacher-v5`` (its own C++ MuJoCo task, 2 MuJoCo
@@ -26,7 +28,8 @@ threads): the ``all_cores_over`` ratio of the JSON.
 
 :data:`TARGETS` are the issue's: the vector environment >= 10x ``SyncVectorEnv`` of 8
 ``Reacher-v5`` and within 2x of ``BatchSim.step`` (a ratio >= 0.5); one ``ArmEnv`` step >=
-1x ``Reacher-v5``'s (the peer ``reacher`` of :mod:`armrl.tools.bench`).
+1x ``Reacher-v5``'s (the peer ``reacher`` of :mod:`armrl.tools.bench`), bare and through
+``gymnasium.make`` as that peer is.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ TARGETS = (
     ("vector env, 256 lanes / 8 Reacher-v5 (sync)", "vector_env_256", "reacher_sync_8", 10.0),
     ("vector env / BatchSim.step, 256 lanes", "vector_env_256", "batchsim_256", 0.5),
     ("ArmEnv step with resets / Reacher-v5", "arm_env", "reacher", 1.0),
+    ("ArmEnv by gymnasium.make / Reacher-v5", "arm_env_make", "reacher", 1.0),
 )
 
 
@@ -123,14 +127,16 @@ class _EnvPoolCase:
 
 
 class _ArmEnvCase:
-    """One ``ArmEnv``, reset as its trials end: env steps per call."""
+    """One ``ArmEnv``, reset as its trials end: env steps per call.  ``made``: built by
+    ``gymnasium.make``, in the wrappers it adds."""
 
-    label = "arm_env"
+    def __init__(self, scene: Scene, made: bool = False) -> None:
+        import gymnasium
 
-    def __init__(self, scene: Scene) -> None:
         from armrl.envs import ArmEnv
 
-        self.env = ArmEnv(scene)
+        self.label = "arm_env_make" if made else "arm_env"
+        self.env = gymnasium.make("armrl/TwoLinkReach-v0", scene=scene) if made else ArmEnv(scene)
         self.env.reset(seed=0)
         self.actions = _actions(np.random.default_rng(1), 1, scene.arm.n_joints)[:, 0]
         self.k = 0
@@ -158,6 +164,7 @@ def cases(scene: Scene, log) -> tuple[list, dict[str, dict]]:
     ]
     sync = gymnasium.vector.SyncVectorEnv([lambda: ArmEnv(scene) for _ in range(LANES)])
     out += [_VectorCase("sync_arm_env_256", sync, n), _ArmEnvCase(scene)]
+    out.append(_ArmEnvCase(scene, made=True))
     skipped: dict[str, dict] = {}
     try:
         from armrl.sb3 import ArmVecEnv

@@ -42,6 +42,7 @@ from armrl.model.scene import Scene
 from armrl.sim import BatchSim, StartSampler
 from armrl.sim.events import EVENT_NAMES, GOAL, NONE
 from armrl.sim.starts import SCREEN_BAND
+from armrl.train.trainer import evaluation_rng
 
 CHUNK = 200_000  # configurations per batched collision call
 CLEARANCE = 0.03  # m: the planned paths keep this far from the obstacles
@@ -52,11 +53,11 @@ def evaluation_starts(scene: Scene, count: int, seed: int = 12345, lane: int = 0
     :func:`armrl.train.trainer.evaluate` (with ``seed``) meets, in order.
 
     They are drawn as ``evaluate`` draws them: a :class:`~armrl.sim.starts.StartSampler`
-    whose lane takes ``np.random.default_rng([seed, lane])``.  A lane's starts depend on
-    its own generator alone, so one lane reproduces lane ``lane`` of any batch.
+    whose lane takes :func:`~armrl.train.trainer.evaluation_rng`.  A lane's starts depend
+    on its own generator alone, so one lane reproduces lane ``lane`` of any batch.
     """
     sim = BatchSim(scene, 1)
-    sampler = StartSampler(sim, [np.random.default_rng([seed, lane])])
+    sampler = StartSampler(sim, [evaluation_rng(seed, lane)])
     out = np.empty((count, sim.n))
     for i in range(count):
         sampler.reset(np.zeros(1, dtype=np.int64))

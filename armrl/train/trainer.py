@@ -157,6 +157,16 @@ class Trainer:
         return rows
 
 
+def evaluation_rng(seed: int, lane: int) -> np.random.Generator:
+    """The generator of lane ``lane``'s starts in :func:`evaluate` with ``seed``.
+
+    A lane's starts depend on its generator alone (:class:`~armrl.sim.StartSampler`), so
+    any learner given this generator meets seed ``lane``'s starts of a CMAC run's
+    evaluation, in the same order.
+    """
+    return np.random.default_rng([seed, lane])
+
+
 def evaluate(
     scene: Scene,
     agent,
@@ -174,7 +184,7 @@ def evaluate(
     """
     batch = agent.batch
     sim = BatchSim(scene, batch, control, threads)
-    sampler = StartSampler(sim, [np.random.default_rng([seed, lane]) for lane in range(batch)])
+    sampler = StartSampler(sim, [evaluation_rng(seed, lane) for lane in range(batch)])
     counts = np.zeros((batch, 7))
     done_trials = np.zeros(batch, dtype=np.int64)
     active = np.ones(batch, dtype=bool)
