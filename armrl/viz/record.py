@@ -8,6 +8,7 @@ import numpy as np
 
 from armrl.sim import EVENT_NAMES, BatchSim, StartSampler, StepResult
 from armrl.train.loop import step_loop
+from armrl.train.trainer import evaluation_rng
 
 
 @dataclass
@@ -46,7 +47,7 @@ def record_trials(
     if not 0 <= lane < batch:
         raise ValueError(f"lane must be in [0, {batch}), got {lane}")
     sim = BatchSim(scene, batch, control)
-    sampler = StartSampler(sim, [np.random.default_rng([seed, k]) for k in range(batch)])
+    sampler = StartSampler(sim, [evaluation_rng(seed, k) for k in range(batch)])
     sampler.reset(np.arange(batch))
     active = np.zeros(batch, dtype=bool)
     active[lane] = trials > 0
