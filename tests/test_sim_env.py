@@ -485,7 +485,7 @@ def test_non_finite_actions_raise(free_scene, mode, bad):
     np.testing.assert_array_equal(sim.dq, dq)
     env = armrl.ArmEnv(free_scene, control=mode)
     env.reset(seed=0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="NaN or infinity"):
         env.step(np.array([bad, 0.0]))
 
 

@@ -10,7 +10,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import armrl
 from armrl.config import read_toml
-from armrl.envs.spaces import action_scale, default_max_torque
+from armrl.envs.spaces import action_scale, default_max_torque, physical
 from armrl.model.scene import DEFAULT_SCENE, data_path, load_scene, scene_from_table
 from armrl.sim import EVENT_NAMES, BatchSim, StartSampler
 
@@ -211,6 +211,23 @@ def test_the_urdf_effort_range_blows_up_uniform_random_torques():
         trials += len(ended)
         blowups += int((ended == "blowup").sum())
     assert blowups > 0.15 * trials
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int64])
+def test_physical_clips_then_scales_without_touching_its_input(dtype):
+    rng = np.random.default_rng(0)
+    action = (rng.uniform(-3.0, 3.0, (50, 3)) * (3 if dtype is np.int64 else 1)).astype(dtype)
+    before = action.copy()
+    scale = np.array([7.0, 0.5, 100.0])
+    out = physical(action, scale)
+    np.testing.assert_array_equal(out, np.clip(action.astype(float), -1.0, 1.0) * scale)
+    assert out.dtype == np.float64 and (np.abs(action) > 1).any()
+    np.testing.assert_array_equal(action, before)
+    np.testing.assert_array_equal(physical([[0.5, -2.0, 1.0]], scale), [[3.5, -0.5, 100.0]])
+    strided = action[:, ::2]  # not C-contiguous
+    np.testing.assert_array_equal(
+        physical(strided, scale[::2]), np.clip(strided.astype(float), -1.0, 1.0) * scale[::2]
+    )
 
 
 def test_action_scale_defaults_and_overrides():

@@ -20,6 +20,7 @@ import numpy as np
 import pinocchio as pin
 from gymnasium import spaces
 
+from armrl.jit import kernel
 from armrl.model.scene import Scene
 
 SAMPLES = 2000  # configurations over which default_max_torque takes its worst case
@@ -68,20 +69,30 @@ def action_scale(scene: Scene, control: str, max_torque: float | None = None) ->
 
 
 def physical(action, scale: np.ndarray) -> np.ndarray:
-    """The normalised ``action`` (clipped to ``[-1, 1]``) in Nm or rad: times ``scale``.
+    """The normalised ``action`` ``(B, n)`` (clipped to ``[-1, 1]``) in Nm or rad: times
+    ``scale`` ``(n,)``, in a new array.
 
     Raises
     ------
     ValueError
         If it holds NaN or infinity (which clipping would hide).
     """
-    action = np.array(action, dtype=float)  # a copy, clipped and scaled in place
-    if not np.isfinite(action).all():
-        raise ValueError("action contains NaN or infinity")
-    np.maximum(action, -1.0, out=action)  # np.clip, without its wrapper's cost
-    np.minimum(action, 1.0, out=action)
-    action *= scale
-    return action
+    action = np.asarray(action, dtype=float)
+    out = np.empty(action.shape)
+    scale_actions(action, scale, out)
+    return out
+
+
+@kernel
+def scale_actions(action, scale, out):  # pragma: no cover
+    """:func:`physical` into ``out`` ``(B, n)``: one compiled call, where numpy's finite
+    check, clip and product took a sixth of a single environment's step."""
+    for b in range(action.shape[0]):
+        for j in range(action.shape[1]):
+            x = action[b, j]
+            if not np.isfinite(x):
+                raise ValueError("action contains NaN or infinity")
+            out[b, j] = min(max(x, -1.0), 1.0) * scale[j]
 
 
 def action_space(n: int) -> spaces.Box:

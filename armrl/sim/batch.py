@@ -53,7 +53,7 @@ from armrl.sim.events import (
     StepResult,
 )
 from armrl.sim.planar import PlanarStepper
-from armrl.sim.step import SimArrays, goal_offsets
+from armrl.sim.step import SimArrays, tip_positions
 from armrl.sim.threads import lane_ranges, resolve
 
 BACKENDS = ("numba", "pinocchio")
@@ -161,6 +161,8 @@ class BatchSim:
         if backend != "pinocchio":
             try:
                 self.stepper, self.backend = PlanarStepper(scene, mode), "numba"
+                par = self.stepper.arrays.params
+                self._tip = (self.stepper.arrays.body, par.tip_joint, par.tip_x, par.tip_y)
             except PlanarModelError as exc:
                 if backend == "numba":
                     raise PlanarModelError(f"{exc}: use backend='pinocchio' or 'auto'") from None
@@ -188,12 +190,7 @@ class BatchSim:
         x = np.stack([self.q, self.dq], axis=2).reshape(self.batch, 2 * self.n)
         if not tip:
             return x
-        if self.stepper is None:
-            offset = self.end_effector() - self.scene.goal
-        else:
-            offset = np.empty((self.batch, 2))
-            goal_offsets(self.q, self.stepper.arrays, np.empty((self.n, 5)), offset)
-        return np.concatenate([x, offset], axis=1)
+        return np.concatenate([x, self.tip() - self.scene.goal], axis=1)
 
     def arrays(self) -> SimArrays:
         """The state and the compiled backend's arrays as the kernels take them
@@ -212,10 +209,9 @@ class BatchSim:
         (``tests/test_planar.py``), at a tenth of the cost on a batch."""
         if self.stepper is None:
             return self.end_effector()
-        offset = np.empty((self.batch, 2))
-        goal_offsets(self.q, self.stepper.arrays, self._fr, offset)
-        offset += self.scene.goal
-        return offset
+        out = np.empty((self.batch, 2))
+        tip_positions(self.q, *self._tip, self._fr, out)
+        return out
 
     def in_collision(self, q: np.ndarray) -> np.ndarray:
         """Which configurations ``(K, n)`` touch an obstacle or lie outside the limits."""

@@ -156,10 +156,15 @@ def goal_offset(body, par, q, fr):  # pragma: no cover
 
 
 @kernel
-def goal_offsets(q, arrays, fr, out):  # pragma: no cover
-    """:func:`goal_offset` of every lane: ``out`` ``(B, 2)`` from ``q`` ``(B, n)``."""
+def tip_positions(q, body, joint, x, y, fr, out):  # pragma: no cover
+    """The end effector's world position (:func:`armrl.sim.laws.tip_position`, the point
+    ``(x, y)`` of body ``joint``) of every lane: ``out`` ``(B, 2)`` from ``q`` ``(B, n)``;
+    ``fr`` ``(n, 5)`` is scratch.  It takes those scalars, not a :class:`StepArrays`: numba
+    takes some 4 us to type a named tuple at each call, a tenth of a single environment's
+    step."""
     for b in range(q.shape[0]):
-        out[b, 0], out[b, 1] = goal_offset(arrays.body, arrays.params, q[b], fr)
+        frames_lane(body, q[b], fr)
+        out[b, 0], out[b, 1] = laws.tip_position(fr, joint, x, y)
 
 
 @kernel(inline="always")
