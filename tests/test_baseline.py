@@ -175,6 +175,11 @@ def test_sac_runs_and_evaluate_gives_model_k_seed_ks_starts(tmp_path, capsys):
         assert counts + [result["timeouts"][k], result["blowups"][k]] == list(ends.values())
         assert result["steps"][k] == steps
     assert len(lengths) > 1  # the trials differ, so the starts are told apart
+    # exploring (not greedy), the policy's draws are seeded: the same twice, and not greedy
+    first, again = (evaluate_baseline(out, trials, greedy=False, seed=7) for _ in range(2))
+    for key in first:
+        np.testing.assert_array_equal(first[key], again[key])
+    assert not np.array_equal(first["steps"], result["steps"])
 
 
 def test_without_sb3_the_commands_say_how_to_install_it(tmp_path, monkeypatch, capsys):

@@ -372,9 +372,14 @@ def evaluate_baseline(
     Model ``k`` (the run's ``k``-th seed) runs its trials one after another in an
     :class:`~armrl.envs.ArmEnv` whose starts come from
     :func:`~armrl.train.trainer.evaluation_rng` ``(seed, k)``: the starts, in order, that
-    seed ``k`` of a CMAC run meets in ``armrl evaluate`` with the same ``seed``.
+    seed ``k`` of a CMAC run meets in ``armrl evaluate`` with the same ``seed``.  Without
+    ``greedy`` the policy's own draws come from torch, seeded by SB3's
+    ``set_random_seed(seed + k)`` before model ``k``'s trials, so that the evaluation is
+    reproducible too.
     """
     sb3 = import_sb3()
+    from stable_baselines3.common.utils import set_random_seed
+
     from armrl.envs import ArmEnv
 
     config = read_baseline(run)
@@ -390,6 +395,7 @@ def evaluate_baseline(
         model = cls.load(path, device="cpu")
         env = ArmEnv(config.scene or None, config.control, config.max_torque)
         env.np_random = evaluation_rng(seed, k)
+        set_random_seed(seed + k)
         for _ in range(trials):
             obs, _ = env.reset()
             ended = False
