@@ -81,10 +81,10 @@ from armrl.sim.kernels import (
 from armrl.sim.laws import reward_law
 from armrl.sim.step import (
     StepArrays,
-    StepOutputs,
     StepParams,
     check_actions,
     control_step,
+    plain,
     step_outputs,
     workspace,
 )
@@ -414,8 +414,8 @@ class PlanarStepper:
             tip_joint=int(model.tip_joint),
             tip_x=float(model.tip[0]),
             tip_y=float(model.tip[1]),
-            reward=reward_law(cfg.reward),
             wraps=bool(model.wrap.any()),
+            reward=reward_law(cfg.reward),
         )
         n = model.n_joints
         bound = model.effort if mode == "torque" else np.full(n, cfg.sim.max_position_change)
@@ -430,8 +430,8 @@ class PlanarStepper:
             cyl=self.checker.cyl,
             obs=self.checker.obs,
         )
-        self.ws = workspace(n)
-        self._thread_ws: list = []  # the workspaces of the other threads, made as needed
+        self._plain = plain(self.arrays)  # as control_step takes them (plain tuples)
+        self._thread_ws = [plain(workspace(n))]  # one per thread, the others made as needed
 
     def screen_starts(self, q: np.ndarray, goal: np.ndarray, far: float, band: float):
         """:func:`armrl.sim.kernels.screen_starts` of a C-contiguous ``(B, n)`` batch:
@@ -471,16 +471,16 @@ class PlanarStepper:
             [(0, q.shape[0])] if few else lane_ranges(q.shape[0], threads, MIN_LANES_PER_THREAD)
         )
         if len(ranges) == 1:
-            control_step(q, dq, steps, action, active, self.arrays, self.ws, out)
+            control_step(q, dq, steps, action, active, self._plain, self._thread_ws[0], tuple(out))
             return out
         check_actions(action, active)  # before any lane moves, as on one thread
-        while len(self._thread_ws) < len(ranges) - 1:
-            self._thread_ws.append(workspace(self.model.n_joints))
+        while len(self._thread_ws) < len(ranges):
+            self._thread_ws.append(plain(workspace(self.model.n_joints)))
         calls = []
-        for (lo, hi), ws in zip(ranges, [self.ws, *self._thread_ws], strict=False):
-            part = StepOutputs(*(x[lo:hi] for x in out))
+        for (lo, hi), ws in zip(ranges, self._thread_ws, strict=False):
+            part = tuple(x[lo:hi] for x in out)
             mask = None if active is None else active[lo:hi]
             calls.append(functools.partial(control_step, q[lo:hi], dq[lo:hi], steps[lo:hi],
-                                           action[lo:hi], mask, self.arrays, ws, part))  # fmt: skip
+                                           action[lo:hi], mask, self._plain, ws, part))  # fmt: skip
         run_all(calls)
         return out

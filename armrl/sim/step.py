@@ -17,7 +17,10 @@ the arrays passed between the inlined helpers otherwise took about a third of
 the time, and take their scratch arrays (:func:`workspace`) from the caller.
 Their inputs are named tuples (:class:`SimArrays`, :class:`StepArrays`,
 :class:`Workspace`, :class:`StepOutputs`), so that no array can be passed in the
-wrong place.
+wrong place.  :func:`control_step`, called from Python at every control step, takes
+them as plain tuples (:func:`plain`) and names them again inside: numba's dispatcher
+types a named-tuple argument field by field, names included, at every call, which took
+8 us of the 15 us a one-lane control step cost, the time of the step itself.
 """
 
 from __future__ import annotations
@@ -51,8 +54,8 @@ class StepParams(NamedTuple):
     tip_joint: int  # the end effector: a point of this body ...
     tip_x: float  # ... in its planar frame
     tip_y: float
-    reward: RewardLaw  # section 3's schedule
     wraps: bool  # whether any joint has no limits (StepArrays.wrap)
+    reward: RewardLaw  # section 3's schedule; last, the one named tuple within (step_arrays)
 
 
 class StepArrays(NamedTuple):
@@ -104,6 +107,20 @@ class StepOutputs(NamedTuple):
     truncated: np.ndarray  # bool
     hit_joint: np.ndarray  # int64
     hit_obstacle: np.ndarray  # int64
+
+
+def plain(value: tuple) -> tuple:
+    """A named tuple of the kernels' inputs (:class:`StepArrays`, :class:`Workspace`,
+    :class:`StepOutputs`) as nested plain tuples, which numba types at a fifth of the cost
+    at each call; :func:`step_arrays` and the named tuples' constructors name them again."""
+    return tuple(plain(x) if isinstance(x, tuple) else x for x in value)
+
+
+@kernel(inline="always")
+def step_arrays(t):  # pragma: no cover
+    """The :class:`StepArrays` of its plain form ``t`` (:func:`plain`)."""
+    p = t[1]
+    return StepArrays(t[0], StepParams(*p[:-1], RewardLaw(*p[-1])), *t[2:])
 
 
 def workspace(n: int) -> Workspace:
@@ -263,11 +280,12 @@ def control_step(q, dq, steps, action, active, arrays, ws, out):  # pragma: no c
     where ``active`` ``(B,)`` is true (every lane if it is None).  ``action``
     ``(B, n)`` is clipped to ``[-bound, bound]`` in place; if any active lane's action holds
     NaN or infinity, ``ValueError`` is raised before any lane moves.  ``arrays`` is a
-    :class:`StepArrays`, ``ws`` a :class:`Workspace`; the results go to ``out``
-    (:class:`StepOutputs`).
+    :class:`StepArrays`, ``ws`` a :class:`Workspace` and ``out`` (the results) a
+    :class:`StepOutputs`, the three as plain tuples (:func:`plain`).
 
     Compiled without numba's reference counting (``_nrt=False``: nothing is allocated
     here), which would otherwise cost a third of the time in atomic increments.
     """
     check_actions(action, active)
-    step_lanes(q, dq, steps, action, active, arrays, ws, out)
+    step_lanes(q, dq, steps, action, active, step_arrays(arrays), Workspace(*ws),
+               StepOutputs(*out))  # fmt: skip
