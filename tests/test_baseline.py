@@ -11,12 +11,14 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from stable_baselines3 import SAC  # noqa: E402
+from stable_baselines3 import PPO, SAC  # noqa: E402
+from stable_baselines3.common.vec_env import VecNormalize  # noqa: E402
 
 from armrl.cli import main  # noqa: E402
 from armrl.envs import ArmEnv  # noqa: E402
 from armrl.errors import ConfigError  # noqa: E402
 from armrl.model.scene import load_scene  # noqa: E402
+from armrl.sb3 import make_vec_env  # noqa: E402
 from armrl.tools.baseline import (  # noqa: E402
     BaselineConfig,
     Tally,
@@ -180,6 +182,45 @@ def test_sac_runs_and_evaluate_gives_model_k_seed_ks_starts(tmp_path, capsys):
     for key in first:
         np.testing.assert_array_equal(first[key], again[key])
     assert not np.array_equal(first["steps"], result["steps"])
+
+
+def test_normalize_saves_the_statistics_that_evaluate_observes_through(tmp_path, capsys):
+    """``--normalize``: the rows count the env's rewards, not VecNormalize's scaled ones;
+    the statistics are saved beside each model and frozen for its evaluation; ``--force``
+    deletes them with the models."""
+    out = tmp_path / "ppo"
+    args = ["baseline", "ppo", "--control", "position", "--steps", "1500", "--seeds", "2",
+            "--lanes", "1", "--trials", "20", "--hyperparameters", "zoo", "--normalize",
+            "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    config = read_baseline(out)
+    assert config.normalize and config.label == "ppo-pos (zoo, normalize)"
+    rows = read_metrics(out)
+    hits = [r["collision_reward"] for r in rows if r["collisions"] + r["joint_limits"]]
+    assert hits and all(-0.30 <= x < 0 for x in hits)  # section 3's units
+    trials = 15
+    result = evaluate_baseline(out, trials, greedy=True, seed=7)
+    scene = load_scene(None)
+    for k in range(2):
+        model = PPO.load(out / f"model-seed{k}.zip", device="cpu")
+        stats = VecNormalize.load(str(out / f"vecnormalize-seed{k}.pkl"),
+                                  make_vec_env(1, control="position"))  # fmt: skip
+        assert stats.obs_rms.count > 1000  # learned while training
+        env, steps = ArmEnv(scene, "position"), 0
+        for q in evaluation_starts(scene, trials, seed=7, lane=k):
+            obs, info = env.reset(options={"q": q})
+            while info["event"] is None:
+                action = model.predict(stats.normalize_obs(obs), deterministic=True)[0]
+                obs, _, _, _, info = env.step(action)
+            steps += info["steps"]
+        assert result["steps"][k] == steps
+    assert main([*args, "--force", "--seeds", "1"]) == 0
+    assert (
+        not (out / "vecnormalize-seed1.pkl").exists() and (out / "vecnormalize-seed0.pkl").exists()
+    )
+    (out / "vecnormalize-seed0.pkl").unlink()
+    with pytest.raises(ConfigError, match="VecNormalize"):
+        evaluate_baseline(out, 1, greedy=True)
 
 
 def test_without_sb3_the_commands_say_how_to_install_it(tmp_path, monkeypatch, capsys):

@@ -108,7 +108,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_baseline(args: argparse.Namespace) -> int:
     """``armrl baseline``: an SB3 algorithm on the task (:mod:`armrl.tools.baseline`)."""
     from armrl.config import from_table
-    from armrl.tools.baseline import BaselineConfig, sb3_kwargs, train_baseline
+    from armrl.tools.baseline import WEIGHTS, BaselineConfig, sb3_kwargs, train_baseline
     from armrl.train.runs import RUN_FILE_NAMES, clear_run
 
     scene = args.scene or ""
@@ -126,6 +126,7 @@ def cmd_baseline(args: argparse.Namespace) -> int:
         "threads": args.threads,
         "scene": scene,
         "settings": args.sb3,
+        "normalize": args.normalize,
     }
     if args.max_torque is not None:
         table["max_torque"] = args.max_torque
@@ -136,7 +137,7 @@ def cmd_baseline(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         if not args.force:
             raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
-        models = sorted(out.glob("model-seed*.zip"))
+        models = sorted(p for pattern in WEIGHTS for p in out.glob(pattern))
         others = [p.name for p in out.iterdir() if p not in models and p.name not in RUN_FILE_NAMES]
         if others:  # what clear_run would refuse, checked before a model is deleted
             clear_run(out)
@@ -144,6 +145,7 @@ def cmd_baseline(args: argparse.Namespace) -> int:
             path.unlink()
         clear_run(out)
     chosen = "".join(f", {text}" for text in config.settings)
+    chosen += ", normalize" if config.normalize else ""
     print(f"{config.experiment}: {config.seeds} seed(s) x {config.steps} env steps on "
           f"{config.lanes} lanes, {config.hyperparameters} hyperparameters{chosen} "
           f"-> {out}")  # fmt: skip

@@ -221,6 +221,12 @@ def _baseline(sub) -> None:
         help="an SB3 keyword argument over the --hyperparameters set, its value in TOML "
         "(repeatable): --sb3 gamma=0.98 --sb3 'policy_kwargs={net_arch=[64, 64]}'",
     )
+    p.add_argument(
+        "--normalize",
+        action="store_true",
+        help="SB3's VecNormalize over the VecEnv (observations and rewards), as RL-Zoo's "
+        "Reacher settings",
+    )
     p.add_argument("--threads", type=POSITIVE, default=1, help="torch threads, and the VecEnv's")
     p.add_argument(
         "--max-torque",

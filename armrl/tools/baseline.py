@@ -18,12 +18,18 @@ A baseline run directory holds the files of an ``armrl train`` run, so that
     versions, wall time and rates.
 ``model-seed<K>.zip``
     SB3's saved model of each seed (not committed with the docs' runs: weights).
+``vecnormalize-seed<K>.pkl``
+    With ``normalize``, the running statistics of SB3's ``VecNormalize`` that the model
+    learned through (not committed either); ``armrl evaluate`` normalises its observations
+    with them.
 
 Each seed trains its own model on :func:`armrl.sb3.make_vec_env` of ``lanes`` lanes; SB3
 trains one model per process, so the seeds run one after another.  SB3's settings are per
 VecEnv step: with ``lanes`` lanes PPO's rollout is ``lanes * n_steps`` env steps, and SAC
 and TD3 take one gradient step per ``lanes`` env steps.  One lane is SB3's own default and
-RL-Zoo's for Reacher.
+RL-Zoo's for Reacher.  ``normalize`` wraps the VecEnv in SB3's ``VecNormalize``, as RL-Zoo
+does for Reacher (``normalize: true``): observations and rewards scaled by running
+statistics, its discount the algorithm's ``gamma``; the rows count the env's own rewards.
 """
 
 from __future__ import annotations
@@ -68,6 +74,8 @@ ZOO: dict[str, dict[str, Any]] = {
     "td3": {"learning_starts": 10000, "action_noise_std": 0.1},
 }
 HYPERPARAMETERS = {"default": {name: {} for name in ALGORITHMS}, "zoo": ZOO}
+# the files of a run's learned state: deleted with the run (--force), never committed
+WEIGHTS = ("model-seed*.zip", "vecnormalize-seed*.pkl")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +102,9 @@ class BaselineConfig:
     settings: tuple[str, ...] = field(
         (), doc="SB3 keyword arguments over the hyperparameter set: KEY=VALUE, a TOML value"
     )
+    normalize: bool = field(
+        False, doc="SB3's VecNormalize over the VecEnv (observations and rewards), as RL-Zoo"
+    )
 
     def __post_init__(self) -> None:
         for text in self.settings:
@@ -107,10 +118,11 @@ class BaselineConfig:
     @property
     def label(self) -> str:
         """The experiment, with the hyperparameters where they are not SB3's defaults:
-        ``ppo-pos``, ``ppo-pos (zoo, learning_rate=0.0003)``."""
-        if self.hyperparameters == "default" and not self.settings:
+        ``ppo-pos``, ``ppo-pos (zoo, learning_rate=0.0003)``, ``ppo-pos (zoo, normalize)``."""
+        if self.hyperparameters == "default" and not self.settings and not self.normalize:
             return self.experiment
-        return f"{self.experiment} ({', '.join((self.hyperparameters, *self.settings))})"
+        parts = (self.hyperparameters, *self.settings, *(("normalize",) if self.normalize else ()))
+        return f"{self.experiment} ({', '.join(parts)})"
 
 
 def parse_setting(text: str) -> tuple[str, Any]:
@@ -196,6 +208,23 @@ def sb3_kwargs(config: BaselineConfig) -> dict[str, Any]:
     return kwargs
 
 
+def vec_env(config: BaselineConfig, lanes: int, seed: int, kwargs: dict[str, Any]):
+    """The VecEnv a model of ``config`` learns on: :func:`armrl.sb3.make_vec_env`, in SB3's
+    ``VecNormalize`` with ``normalize`` (its discount ``kwargs``' ``gamma``, else the
+    algorithm's default)."""
+    from armrl.sb3 import make_vec_env
+
+    env = make_vec_env(lanes, seed=seed, scene=config.scene or None, control=config.control,
+                       max_torque=config.max_torque, threads=config.threads)  # fmt: skip
+    if not config.normalize:
+        return env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    cls = getattr(import_sb3(), config.algorithm.upper())
+    gamma = kwargs.get("gamma", inspect.signature(cls).parameters["gamma"].default)
+    return VecNormalize(env, gamma=gamma)
+
+
 def _scene(config: BaselineConfig):
     from armrl.model.scene import load_scene
 
@@ -278,13 +307,17 @@ def start_values(model, obs: np.ndarray) -> np.ndarray:
 
 def _callback(tally: Tally, model_values):
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
 
     class Count(BaseCallback):
         def _on_step(self) -> bool:
             env_steps = self.num_timesteps
             loc = self.locals
-            tally.add(loc["dones"], loc["rewards"], loc["infos"], env_steps,
-                      loc["new_obs"], model_values)  # fmt: skip
+            rewards = loc["rewards"]
+            if isinstance(self.training_env, VecNormalize):  # the env's rewards, not scaled
+                rewards = self.training_env.get_original_reward()
+            tally.add(loc["dones"], rewards, loc["infos"], env_steps, loc["new_obs"],
+                      model_values)  # fmt: skip
             return True
 
     return Count()
@@ -295,8 +328,6 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     return its summary.  ``log`` hears a line per seed."""
     sb3 = import_sb3()
     import torch
-
-    from armrl.sb3 import make_vec_env
 
     torch.set_num_threads(config.threads)
     if config.control == "torque" and config.max_torque is None:  # evaluation uses the same
@@ -314,10 +345,9 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     total = time.perf_counter()
     for k in range(config.seeds):
         seed = config.seed + k
-        env = make_vec_env(config.lanes, seed=seed, scene=config.scene or None,
-                           control=config.control, max_torque=config.max_torque,
-                           threads=config.threads)  # fmt: skip
-        model = cls("MlpPolicy", env, seed=seed, verbose=0, **sb3_kwargs(config))
+        kwargs = sb3_kwargs(config)
+        env = vec_env(config, config.lanes, seed, kwargs)
+        model = cls("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
         started = time.perf_counter()
         # metrics.csv grows row by row: the seeds before, then this one's rows so far
         write = functools.partial(lambda done, mine: _write_metrics(out, done + mine), list(rows))
@@ -326,6 +356,8 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
         wall = time.perf_counter() - started
         steps = int(model.num_timesteps)  # PPO ends on whole rollouts: maybe past config.steps
         model.save(out / f"model-seed{seed}.zip")
+        if config.normalize:
+            env.save(out / f"vecnormalize-seed{seed}.pkl")
         rows += tally.rows
         _write_metrics(out, rows)
         last = tally.rows[-1] if tally.rows else {}
@@ -375,10 +407,12 @@ def evaluate_baseline(
     seed ``k`` of a CMAC run meets in ``armrl evaluate`` with the same ``seed``.  Without
     ``greedy`` the policy's own draws come from torch, seeded by SB3's
     ``set_random_seed(seed + k)`` before model ``k``'s trials, so that the evaluation is
-    reproducible too.
+    reproducible too.  A ``normalize`` run's model sees its observations normalised by the
+    statistics saved with it (``vecnormalize-seed<K>.pkl``), frozen.
     """
     sb3 = import_sb3()
     from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from armrl.envs import ArmEnv
 
@@ -393,6 +427,14 @@ def evaluate_baseline(
         if not path.is_file():
             raise ConfigError(f"{path}: no saved model (the docs' runs are committed without)")
         model = cls.load(path, device="cpu")
+        observe = None
+        if config.normalize:
+            stats = Path(run) / f"vecnormalize-seed{config.seed + k}.pkl"
+            if not stats.is_file():
+                raise ConfigError(f"{stats}: no saved VecNormalize statistics for {path.name}")
+            observe = VecNormalize.load(str(stats), vec_env(dataclasses.replace(
+                config, normalize=False), 1, seed, {}))  # fmt: skip
+            observe.training = False
         env = ArmEnv(config.scene or None, config.control, config.max_torque)
         env.np_random = evaluation_rng(seed, k)
         set_random_seed(seed + k)
@@ -400,7 +442,8 @@ def evaluate_baseline(
             obs, _ = env.reset()
             ended = False
             while not ended:
-                action, _ = model.predict(obs, deterministic=greedy)
+                seen = obs if observe is None else observe.normalize_obs(obs)
+                action, _ = model.predict(seen, deterministic=greedy)
                 obs, _, terminated, truncated, info = env.step(action)
                 ended = terminated or truncated
             result[names[info["event"]]][k] += 1
