@@ -19,8 +19,8 @@ Their inputs are named tuples (:class:`SimArrays`, :class:`StepArrays`,
 :class:`Workspace`, :class:`StepOutputs`), so that no array can be passed in the
 wrong place.  :func:`control_step`, called from Python at every control step, takes
 them as plain tuples (:func:`plain`) and names them again inside: numba's dispatcher
-types a named-tuple argument field by field, names included, at every call, which took
-8 us of the 15 us a one-lane control step cost, the time of the step itself.
+types a named-tuple argument field by field, names included, at every call: about 8 us
+of the 15 us of a one-lane control step, more than the step's own work.
 """
 
 from __future__ import annotations
