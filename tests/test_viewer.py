@@ -826,7 +826,9 @@ def test_live_view_cleans_up_on_signals(run_dir, sig):
         assert sockets and all(addr == "127.0.0.1" for addr, _ in sockets), sockets
         assert port_open(url)
         proc.send_signal(sig)
-        code = proc.wait(timeout=30)
+        # a bound on a hang, not a timing: beside a training process on both cores a view
+        # once took over 30 s to exit (the same tests passed in 15 s alone)
+        code = proc.wait(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
