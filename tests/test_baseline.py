@@ -23,11 +23,14 @@ from armrl.tools.baseline import (  # noqa: E402
     BaselineConfig,
     Tally,
     evaluate_baseline,
+    finished_seeds,
     is_baseline,
     parse_setting,
     read_baseline,
     sb3_kwargs,
+    train_baseline,
 )
+from armrl.tools.compare import curves  # noqa: E402
 from armrl.tools.planner import evaluation_starts  # noqa: E402
 from armrl.train.runs import read_metrics  # noqa: E402
 from armrl.train.trainer import METRIC_COLUMNS, evaluation_rng  # noqa: E402
@@ -60,6 +63,7 @@ def test_baseline_writes_run_files_that_evaluate_reads(tmp_path, capsys):
         assert np.all(np.diff([r["env_steps"] for r in mine]) > 0)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algorithm"] == "ppo" and set(summary["seeds"]) == {"0", "1"}
+    assert summary["complete"] and finished_seeds(out) == [0, 1]
     assert summary["seeds"]["0"]["env_steps_per_second"] > 0
     assert (out / "model-seed0.zip").is_file() and (out / "model-seed1.zip").is_file()
     capsys.readouterr()
@@ -80,6 +84,33 @@ def test_baseline_writes_run_files_that_evaluate_reads(tmp_path, capsys):
     assert main(args) == 2
     assert main([*args, "--force", "--seeds", "1"]) == 0
     assert not (out / "model-seed1.zip").exists()
+
+
+def test_a_run_stopped_between_seeds_keeps_the_seeds_it_finished(tmp_path, capsys):
+    """The summary is written as each seed ends: a run stopped in its second seed is
+    evaluated and compared on its first, whatever rows the second had written."""
+    run = tmp_path / "run"
+    config = BaselineConfig(algorithm="ppo", control="position", steps=200, seeds=2, lanes=1,
+                            trials=10, settings=("n_steps=64", "batch_size=32"))  # fmt: skip
+
+    def stop(line: str) -> None:  # Ctrl-C as the first seed ends
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_baseline(run, config, log=stop)
+    summary = json.loads((run / "summary.json").read_text())
+    assert not summary["complete"] and finished_seeds(run) == [0]
+    rows = (run / "metrics.csv").read_text().splitlines()
+    with open(run / "metrics.csv", "a") as fh:  # a row of the unfinished seed 1
+        fh.write(rows[1].replace("ppo-pos,0,", "ppo-pos,1,", 1) + "\n")
+    assert set(curves(run)["seeds"]) == {0}
+    result = evaluate_baseline(run, 5, greedy=True)
+    assert result["successes"].shape == (1,) and result["steps"][0] >= 5
+    assert main(["evaluate", str(run), "--trials", "5"]) == 0
+    assert "ppo-pos: 1 SB3 model(s)" in capsys.readouterr().out
+    (run / "summary.json").unlink()
+    with pytest.raises(ConfigError, match="no seed finished"):
+        evaluate_baseline(run, 5, greedy=True)
 
 
 def test_tally_splits_a_step_across_rows():

@@ -70,14 +70,15 @@ def cmd_view(args: argparse.Namespace) -> int:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """``armrl evaluate``: saved agents with and without exploration (the mean over the
     seeds, and the lowest and highest seed's successes)."""
-    from armrl.tools.baseline import evaluate_baseline, is_baseline, read_baseline
+    from armrl.tools.baseline import evaluate_baseline, finished_seeds, is_baseline, read_baseline
     from armrl.train.runs import load_run
     from armrl.train.trainer import evaluate
 
     run = Path(args.run)
     if is_baseline(run):
         config = read_baseline(run)
-        print(f"{config.experiment}: {config.seeds} SB3 model(s), {args.trials} trials each")
+        models = len(finished_seeds(run))
+        print(f"{config.experiment}: {models} SB3 model(s), {args.trials} trials each")
 
         def results(greedy: bool) -> dict:
             return evaluate_baseline(run, args.trials, greedy, seed=args.seed)

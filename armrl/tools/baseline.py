@@ -13,9 +13,11 @@ A baseline run directory holds the files of an ``armrl train`` run, so that
     taken by the model as it is when the row ends; a CMAC run's is its critic at each start
     as the trial begins.
 ``summary.json``
-    Each seed's last block, the keyword arguments armrl gave SB3 over its defaults
-    (``sb3_kwargs``: the hyperparameter set's, then ``settings``), SB3's and torch's
-    versions, wall time and rates.
+    Each finished seed's last block, the keyword arguments armrl gave SB3 over its
+    defaults (``sb3_kwargs``: the hyperparameter set's, then ``settings``), SB3's and
+    torch's versions, wall time and rates; rewritten as each seed ends (``complete`` once
+    the last has), so that a run stopped between seeds can be evaluated and compared on
+    the seeds it finished (:func:`finished_seeds`).
 ``model-seed<K>.zip``
     SB3's saved model of each seed (not committed with the docs' runs: weights).
 ``vecnormalize-seed<K>.pkl``
@@ -323,9 +325,18 @@ def _callback(tally: Tally, model_values):
     return Count()
 
 
+def finished_seeds(run: Path) -> list[int]:
+    """The seeds of a baseline run that finished training (its ``summary.json``'s), in
+    order: every seed of a complete run, none of a run stopped in its first seed."""
+    path = Path(run) / "summary.json"
+    if not path.is_file():
+        return []
+    return sorted(int(seed) for seed in json.loads(path.read_text())["seeds"])
+
+
 def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
-    """Train the baseline run ``out`` (created; its files are written as they come) and
-    return its summary.  ``log`` hears a line per seed."""
+    """Train the baseline run ``out`` (created; its files are written as they come, the
+    summary as each seed ends) and return its summary.  ``log`` hears a line per seed."""
     sb3 = import_sb3()
     import torch
 
@@ -369,22 +380,23 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
             "env_steps_per_second": round(steps / wall, 1),
             "trials": sum(r["trials"] for r in tally.rows),
         }  # fmt: skip
+        summary = {
+            "experiment": config.experiment,
+            "algorithm": config.algorithm,
+            "sb3_version": sb3.__version__,
+            "torch_version": torch.__version__,
+            "hyperparameters": config.hyperparameters,
+            "sb3_kwargs": {k: repr(v) for k, v in sb3_kwargs(config).items()},
+            "seeds": seeds,
+            "complete": k + 1 == config.seeds,
+            "wall_seconds": round(time.perf_counter() - total, 3),
+            "config": dataclasses.asdict(config),
+        }
+        with atomic_open(out / "summary.json", "w") as fh:
+            fh.write(json.dumps(summary, indent=2))
         log(f"seed {seed}: {len(tally.rows)} rows of {config.trials} trials, last "
             f"{last.get('successes')} successes, {wall:.0f} s "
             f"({steps / wall:.0f} env steps/s)")  # fmt: skip
-    summary = {
-        "experiment": config.experiment,
-        "algorithm": config.algorithm,
-        "sb3_version": sb3.__version__,
-        "torch_version": torch.__version__,
-        "hyperparameters": config.hyperparameters,
-        "sb3_kwargs": {k: repr(v) for k, v in sb3_kwargs(config).items()},
-        "seeds": seeds,
-        "wall_seconds": round(time.perf_counter() - total, 3),
-        "config": dataclasses.asdict(config),
-    }
-    with atomic_open(out / "summary.json", "w") as fh:
-        fh.write(json.dumps(summary, indent=2))
     return summary
 
 
@@ -397,7 +409,8 @@ def evaluate_baseline(
 ) -> dict[str, np.ndarray]:
     """Each seed's saved model for ``trials`` trials without learning: per-seed arrays
     ``successes``, ``collisions``, ``joint_limits``, ``timeouts``, ``blowups``, ``steps``
-    and ``mean_steps``, as :func:`armrl.train.trainer.evaluate` gives them for a CMAC run.
+    and ``mean_steps``, as :func:`armrl.train.trainer.evaluate` gives them for a CMAC run,
+    over the seeds that finished training (:func:`finished_seeds`).
     ``greedy`` takes the policy's deterministic action (TD3's policy is deterministic
     either way).
 
@@ -417,19 +430,23 @@ def evaluate_baseline(
     from armrl.envs import ArmEnv
 
     config = read_baseline(run)
+    seeds = finished_seeds(run)
+    if not seeds:
+        raise ConfigError(f"{run}: no seed finished training (no summary.json)")
     cls = getattr(sb3, config.algorithm.upper())
     keys = ("successes", "collisions", "joint_limits", "timeouts", "blowups", "steps")
-    result = {key: np.zeros(config.seeds) for key in keys}
+    result = {key: np.zeros(len(seeds)) for key in keys}
     names = dict(zip(EVENT_NAMES[1:], ("successes", "collisions", "joint_limits",
                                        "timeouts", "blowups"), strict=True))  # fmt: skip
-    for k in range(config.seeds):
-        path = Path(run) / f"model-seed{config.seed + k}.zip"
+    for i, model_seed in enumerate(seeds):
+        k = model_seed - config.seed
+        path = Path(run) / f"model-seed{model_seed}.zip"
         if not path.is_file():
             raise ConfigError(f"{path}: no saved model (the docs' runs are committed without)")
         model = cls.load(path, device="cpu")
         observe = None
         if config.normalize:
-            stats = Path(run) / f"vecnormalize-seed{config.seed + k}.pkl"
+            stats = Path(run) / f"vecnormalize-seed{model_seed}.pkl"
             if not stats.is_file():
                 raise ConfigError(f"{stats}: no saved VecNormalize statistics for {path.name}")
             observe = VecNormalize.load(str(stats), vec_env(dataclasses.replace(
@@ -446,7 +463,7 @@ def evaluate_baseline(
                 action, _ = model.predict(seen, deterministic=greedy)
                 obs, _, terminated, truncated, info = env.step(action)
                 ended = terminated or truncated
-            result[names[info["event"]]][k] += 1
-            result["steps"][k] += info["steps"]
+            result[names[info["event"]]][i] += 1
+            result["steps"][i] += info["steps"]
     result["mean_steps"] = result["steps"] / trials
     return result

@@ -19,20 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
-from armrl.tools.baseline import evaluate_baseline, is_baseline, read_baseline
+from armrl.tools.baseline import evaluate_baseline, finished_seeds, is_baseline, read_baseline
 from armrl.train.runs import load_run, read_config, read_metrics
 from armrl.train.trainer import evaluate
 
 
 def curves(run: Path) -> dict:
     """``name``, and per seed arrays ``env_steps``, ``wall``, ``successes`` (per 1000
-    trials of each row) and ``mean_steps``, of one run directory."""
+    trials of each row) and ``mean_steps``, of one run directory (of a baseline, its
+    seeds that finished training)."""
     rows = read_metrics(run)
     summary = json.loads((run / "summary.json").read_text())
     baseline = is_baseline(run)
     name = read_baseline(run).label if baseline else read_config(run).experiment
     seeds: dict[int, dict[str, np.ndarray]] = {}
-    for seed in sorted({int(r["seed"]) for r in rows}):
+    ran = finished_seeds(run) if baseline else sorted({int(r["seed"]) for r in rows})
+    for seed in ran:
         mine = [r for r in rows if int(r["seed"]) == seed]
         steps = np.cumsum([r["steps"] for r in mine], dtype=float)
         if baseline:
