@@ -272,6 +272,13 @@ def servers_left(done: subprocess.CompletedProcess) -> list[int]:
     return wait_gone(server_pids(parent=done.pid), seconds=5.0)
 
 
+def default_sighup() -> None:
+    """SIGHUP's default action in the view: a suite run under ``nohup`` hands its children
+    SIGHUP ignored, which the view keeps (as it should), and which would hang the SIGHUP
+    test."""
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
 def start_live_view(run: Path, *extra: str) -> tuple[subprocess.Popen, str]:
     """``armrl view RUN`` serving live; returns the process and the page's URL."""
     proc = subprocess.Popen(
@@ -279,6 +286,7 @@ def start_live_view(run: Path, *extra: str) -> tuple[subprocess.Popen, str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_sighup,
     )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
@@ -826,9 +834,7 @@ def test_live_view_cleans_up_on_signals(run_dir, sig):
         assert sockets and all(addr == "127.0.0.1" for addr, _ in sockets), sockets
         assert port_open(url)
         proc.send_signal(sig)
-        # a bound on a hang, not a timing: beside a training process on both cores a view
-        # once took over 30 s to exit (the same tests passed in 15 s alone)
-        code = proc.wait(timeout=120)
+        code = proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
