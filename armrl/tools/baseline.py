@@ -386,7 +386,7 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
             "sb3_version": sb3.__version__,
             "torch_version": torch.__version__,
             "hyperparameters": config.hyperparameters,
-            "sb3_kwargs": {k: repr(v) for k, v in sb3_kwargs(config).items()},
+            "sb3_kwargs": {key: repr(value) for key, value in kwargs.items()},
             "seeds": seeds,
             "complete": k + 1 == config.seeds,
             "wall_seconds": round(time.perf_counter() - total, 3),
