@@ -109,8 +109,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_baseline(args: argparse.Namespace) -> int:
     """``armrl baseline``: an SB3 algorithm on the task (:mod:`armrl.tools.baseline`)."""
     from armrl.config import from_table
-    from armrl.tools.baseline import WEIGHTS, BaselineConfig, sb3_kwargs, train_baseline
-    from armrl.train.runs import RUN_FILE_NAMES, clear_run
+    from armrl.tools.baseline import BaselineConfig, sb3_kwargs, train_baseline
+    from armrl.tools.baseline_jobs import train_jobs
 
     scene = args.scene or ""
     if scene and Path(scene).exists():
@@ -134,23 +134,65 @@ def cmd_baseline(args: argparse.Namespace) -> int:
     config = from_table(BaselineConfig, table)  # range checks, naming the key
     sb3_kwargs(config)  # each setting an argument of the algorithm
     default = f"runs/{config.experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
-    out = check_output(args.out or default, "--out", folder=True)
-    if out.exists() and any(out.iterdir()):
-        if not args.force:
-            raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
-        models = sorted(p for pattern in WEIGHTS for p in out.glob(pattern))
-        others = [p.name for p in out.iterdir() if p not in models and p.name not in RUN_FILE_NAMES]
-        if others:  # what clear_run would refuse, checked before a model is deleted
-            clear_run(out)
-        for path in models:
-            path.unlink()
-        clear_run(out)
+    out = _baseline_out(args.out or default, args.force)
     chosen = "".join(f", {text}" for text in config.settings)
     chosen += ", normalize" if config.normalize else ""
     print(f"{config.experiment}: {config.seeds} seed(s) x {config.steps} env steps on "
           f"{config.lanes} lanes, {config.hyperparameters} hyperparameters{chosen} "
           f"-> {out}")  # fmt: skip
-    train_baseline(out, config)
+    if args.jobs > 1:
+        train_jobs(out, config, args.jobs)
+    else:
+        train_baseline(out, config)
+    return 0
+
+
+def _baseline_out(text: str, force: bool) -> Path:
+    """The ``--out`` of a baseline run: a new folder, or with ``force`` one whose run (its
+    files, models and the parts a stopped ``--jobs`` run left) is deleted first.
+
+    Raises
+    ------
+    armrl.ConfigError
+        For a folder that holds a run, without ``force``; or anything else, with it
+        (nothing is deleted then).
+    """
+    from armrl.tools.baseline import WEIGHTS
+    from armrl.tools.baseline_jobs import PARTS, remove_parts
+    from armrl.train.runs import RUN_FILE_NAMES, clear_run
+
+    out = check_output(text, "--out", folder=True)
+    if not (out.exists() and any(out.iterdir())):
+        return out
+    if not force:
+        raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
+    models = sorted(p for pattern in WEIGHTS for p in out.glob(pattern))
+    kept = {*RUN_FILE_NAMES, PARTS}
+    if any(p not in models and p.name not in kept for p in out.iterdir()):
+        clear_run(out)  # refuses, naming them, before a model is deleted
+    remove_parts(out)
+    for path in models:
+        path.unlink()
+    clear_run(out)
+    return out
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    """``armrl merge``: baseline runs of different seeds as one."""
+    from armrl.tools.baseline import is_baseline
+    from armrl.tools.baseline_jobs import merge_baselines
+
+    runs = [Path(run) for run in args.runs]
+    for run in runs:
+        if not is_baseline(run):
+            raise ConfigError(f"{run}: not a run directory of armrl baseline")
+    out = Path(args.out)
+    if any(out.resolve() == run.resolve() for run in runs):
+        raise ConfigError(f"--out {out}: is one of the runs merged; choose another folder")
+    out = _baseline_out(args.out, args.force)
+    summary = merge_baselines(runs, out, extra={"merged_from": [str(run) for run in runs]})
+    seeds = ", ".join(summary["seeds"])
+    print(f"{summary['experiment']}: seeds {seeds} of {len(runs)} runs -> {out}")
     return 0
 
 

@@ -203,8 +203,17 @@ def _baseline(sub) -> None:
     p.add_argument("algorithm", choices=ALGORITHMS, help="the SB3 algorithm")
     p.add_argument("--control", choices=("torque", "position"), default="torque")
     p.add_argument("--steps", type=POSITIVE, default=300_000, help="env steps per seed")
-    p.add_argument("--seeds", type=POSITIVE, default=1, help="models, one after another")
+    p.add_argument(
+        "--seeds", type=POSITIVE, default=1, help="models, one after another (see --jobs)"
+    )
     p.add_argument("--seed", type=SEED, default=0, help="seed of the first model")
+    p.add_argument(
+        "--jobs",
+        type=POSITIVE,
+        default=1,
+        help="seeds trained at once, each in its own process (a core each, with --threads 1); "
+        "a seed trains the same either way",
+    )
     p.add_argument("--lanes", type=POSITIVE, default=8, help="lanes of each model's VecEnv")
     p.add_argument("--trials", type=POSITIVE, default=5000, help="trials per metrics.csv row")
     p.add_argument(
@@ -237,6 +246,20 @@ def _baseline(sub) -> None:
     p.add_argument("--out", help="run directory (default runs/ALGORITHM-CONTROL-TIMESTAMP)")
     p.add_argument("--force", action="store_true", help="replace a run in --out")
     p.set_defaults(func=commands.cmd_baseline)
+
+    p = _parser(
+        sub,
+        "merge",
+        "merge baseline runs of one setting and different seeds into one run",
+        description="Merge runs of armrl baseline that differ only in their seeds (--seed, "
+        "--seeds), trained apart, into the run they make up: its config.toml, metrics.csv "
+        "(the rows in order of seed), summary.json and models, as if its seeds had been "
+        "trained one after another.",
+    )
+    p.add_argument("runs", nargs="+", help="run directories of armrl baseline")
+    p.add_argument("--out", required=True, help="the merged run's directory (required)")
+    p.add_argument("--force", action="store_true", help="replace a run in --out")
+    p.set_defaults(func=commands.cmd_merge)
 
     p = _parser(
         sub,

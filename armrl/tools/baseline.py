@@ -334,6 +334,17 @@ def finished_seeds(run: Path) -> list[int]:
     return sorted(int(seed) for seed in json.loads(path.read_text())["seeds"])
 
 
+def resolved(config: BaselineConfig) -> BaselineConfig:
+    """``config`` with the ``max_torque`` of its scene written in, in torque control, so
+    that its run's evaluation uses the torques it trained with."""
+    if config.control != "torque" or config.max_torque is not None:
+        return config
+    from armrl.envs.spaces import action_scale
+
+    torque = float(action_scale(_scene(config), "torque").max())
+    return dataclasses.replace(config, max_torque=torque)
+
+
 def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     """Train the baseline run ``out`` (created; its files are written as they come, the
     summary as each seed ends) and return its summary.  ``log`` hears a line per seed."""
@@ -341,11 +352,7 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     import torch
 
     torch.set_num_threads(config.threads)
-    if config.control == "torque" and config.max_torque is None:  # evaluation uses the same
-        from armrl.envs.spaces import action_scale
-
-        torque = float(action_scale(_scene(config), "torque").max())
-        config = dataclasses.replace(config, max_torque=torque)
+    config = resolved(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_open(out / "config.toml", "w") as fh:
@@ -392,8 +399,7 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
             "wall_seconds": round(time.perf_counter() - total, 3),
             "config": dataclasses.asdict(config),
         }
-        with atomic_open(out / "summary.json", "w") as fh:
-            fh.write(json.dumps(summary, indent=2))
+        write_summary(out, summary)
         log(f"seed {seed}: {len(tally.rows)} rows of {config.trials} trials, last "
             f"{last.get('successes')} successes, {wall:.0f} s "
             f"({steps / wall:.0f} env steps/s)")  # fmt: skip
@@ -402,6 +408,12 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
 
 def _write_metrics(out: Path, rows: list[dict]) -> None:
     write_metrics(out, rows, COLUMNS)
+
+
+def write_summary(out: Path, summary: dict) -> None:
+    """Write a baseline run's ``summary.json`` atomically."""
+    with atomic_open(Path(out) / "summary.json", "w") as fh:
+        fh.write(json.dumps(summary, indent=2))
 
 
 def evaluate_baseline(
