@@ -10,7 +10,13 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import armrl
 from armrl.config import read_toml
-from armrl.envs.spaces import action_scale, default_max_torque, physical
+from armrl.envs.spaces import (
+    action_scale,
+    default_max_torque,
+    dynamics_key,
+    physical,
+    worst_case_torque,
+)
 from armrl.model.scene import DEFAULT_SCENE, data_path, load_scene, scene_from_table
 from armrl.sim import EVENT_NAMES, BatchSim, StartSampler
 
@@ -276,6 +282,20 @@ def test_the_bound_holds_with_gravity_in_the_plane():
     hold = max(np.abs(pin.computeGeneralizedGravity(model, data, x)).max() for x in q)
     # 7.0 Nm less 4.9 Nm of gravity is under the 4.9 Nm that hold the arm up
     assert default_max_torque(strong) == pytest.approx(hold, rel=0.02)
+
+
+def test_the_default_torque_is_remembered_per_arm_dynamics():
+    """Computed once per arm's dynamics (an env is cheap to build), and told apart by what
+    it depends on: the same for a reloaded scene, another for another gravity or speed."""
+    paper, again = load_scene("paper"), load_scene("paper")
+    assert dynamics_key(paper, 2000) == dynamics_key(again, 2000) != dynamics_key(paper, 100)
+    sim = {"dt": 0.005, "substeps": 10, "max_steps": 100}
+    others = [make_scene(sim={**sim, "gravity": [0.0, -1.0, 0.0]}),
+              make_scene(sim={**sim, "max_speed": 50.0}), load_scene("four_link")]  # fmt: skip
+    keys = {dynamics_key(scene, 2000) for scene in [paper, *others]}
+    assert len(keys) == 4
+    for scene in [again, *others]:
+        assert default_max_torque(scene) == worst_case_torque(scene)
 
 
 def test_masked_and_partial_seeding_as_sync_vector_env():

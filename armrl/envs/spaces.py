@@ -27,7 +27,34 @@ SAMPLES = 2000  # configurations over which default_max_torque takes its worst c
 
 
 def default_max_torque(scene: Scene, samples: int = SAMPLES) -> float:
-    """The torque (Nm) of a full action when the scene sets no ``env.max_torque``.
+    """The torque (Nm) of a full action when the scene sets no ``env.max_torque``
+    (:func:`worst_case_torque`), computed once for each arm's dynamics and remembered, so
+    that building an env is cheap."""
+    key = dynamics_key(scene, samples)
+    if key not in _TORQUES:
+        _TORQUES[key] = worst_case_torque(scene, samples)
+    return _TORQUES[key]
+
+
+_TORQUES: dict[bytes, float] = {}
+
+
+def dynamics_key(scene: Scene, samples: int) -> bytes:
+    """What :func:`worst_case_torque` depends on, as bytes: the model's joints, inertias,
+    placements, gravity and limits, the blow-up speed, the control period and ``samples``."""
+    arm, model = scene.arm, scene.arm.model
+    parts = [np.asarray(inertia.toDynamicParameters()) for inertia in model.inertias]
+    parts += [placement.homogeneous for placement in model.jointPlacements]
+    parts += [model.gravity.linear, arm.lower, arm.upper]
+    numbers = [scene.config.sim.max_speed, scene.control_period, samples]
+    joints = ",".join(joint.shortname() for joint in model.joints)
+    return b"".join(np.ascontiguousarray(p, float).tobytes() for p in [*parts, numbers]) + (
+        joints.encode()
+    )
+
+
+def worst_case_torque(scene: Scene, samples: int = SAMPLES) -> float:
+    """The torque (Nm) of a full action when the scene sets no ``env.max_torque``, computed.
 
     ``max(max_speed / (2 * T * G) - hold, hold)``, with ``T`` the control period, ``G``
     the largest row sum ``max_i sum_j |M^-1(q)_ij|`` of the inverse joint-space inertia and
