@@ -116,9 +116,8 @@ def merge_baselines(
             if path.resolve() != (out / path.name).resolve():
                 shutil.copy2(path, out / path.name)
     summary = {
-        **{key: first_summary[key] for key in ("experiment", "algorithm", *shared[:2])},
+        **{key: first_summary[key] for key in ("experiment", "algorithm", *shared)},
         "hyperparameters": config.hyperparameters,
-        "sb3_kwargs": first_summary["sb3_kwargs"],
         "seeds": {str(s): seeds[str(s)] for s in numbers},
         "complete": numbers == list(range(config.seed, config.seed + config.seeds)),
         "wall_seconds": round(sum(s["wall_seconds"] for s in summaries), 3),
