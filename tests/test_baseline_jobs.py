@@ -51,7 +51,10 @@ def same_run(run, sequential) -> None:
 def test_jobs_train_the_run_that_seeds_one_after_another_train(tmp_path, sequential, capsys):
     out = tmp_path / "jobs"
     assert main([*PPO, "--seeds", "3", "--jobs", "2", "--out", str(out)]) == 0
-    assert "3 of 3 seeds done" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    start = "ppo-pos (default, n_steps=64, batch_size=32): 3 seed(s) x 600 env steps on 2 lanes"
+    assert f"{start}, 2 at a time" in text
+    assert "3 of 3 seeds done" in text
     same_run(out, sequential)
     assert json.loads((out / "summary.json").read_text())["jobs"] == 2
     assert not (out / "parts").exists() and sorted(p.name for p in out.glob("model-*")) == [

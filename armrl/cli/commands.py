@@ -135,11 +135,9 @@ def cmd_baseline(args: argparse.Namespace) -> int:
     sb3_kwargs(config)  # each setting an argument of the algorithm
     default = f"runs/{config.experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
     out = _baseline_out(args.out or default, args.force)
-    chosen = "".join(f", {text}" for text in config.settings)
-    chosen += ", normalize" if config.normalize else ""
-    print(f"{config.experiment}: {config.seeds} seed(s) x {config.steps} env steps on "
-          f"{config.lanes} lanes, {config.hyperparameters} hyperparameters{chosen} "
-          f"-> {out}")  # fmt: skip
+    jobs = f", {args.jobs} at a time" if args.jobs > 1 else ""
+    print(f"{config.label}: {config.seeds} seed(s) x {config.steps} env steps on "
+          f"{config.lanes} lanes{jobs} -> {out}")  # fmt: skip
     if args.jobs > 1:
         train_jobs(out, config, args.jobs)
     else:
