@@ -211,7 +211,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.greedy_trials:
         for c in runs:
             evaluations[c["run"]] = compare.greedy(Path(c["run"]), args.greedy_trials)
-    text = compare.table(runs, evaluations)
+    text = compare.table(runs, evaluations) + "\n\n" + compare.speed_table(runs)
     (out / "compare.md").write_text(text + "\n")
     compare.figure(runs, out / "compare.png", args.title)
     print(text)

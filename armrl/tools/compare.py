@@ -3,7 +3,9 @@
 For each run: successes per 1000 trials and steps per trial (training, with exploration)
 against env steps and against wall time per seed, in one figure, and a table of the last
 row, the greedy evaluation (optional, :func:`armrl.train.trainer.evaluate` or
-:func:`armrl.tools.baseline.evaluate_baseline`) and the rates.
+:func:`armrl.tools.baseline.evaluate_baseline`) and the rates, and a table of how soon each
+run's training rows first reached 850 and 990 successes per 1000, in env steps and in
+wall time (:func:`speed_table`).
 
 Env steps are control steps of the task, whoever takes them.  Wall time is per seed: a
 baseline trains its seeds one after another, so a seed's is its own; a CMAC run trains
@@ -89,6 +91,47 @@ def table(runs: list[dict], evaluations: dict[str, dict] | None = None) -> str:
             f"{steps / wall:,.0f} | {greedy_cells} |"
         )
     return "\n".join(lines)
+
+
+THRESHOLDS = (850, 990)  # successes per 1000: the rows speed_table reports the first of
+
+
+def first_reach(seed: dict[str, np.ndarray], threshold: float) -> tuple[float, float] | None:
+    """The env steps and wall time at which a seed's first training row of at least
+    ``threshold`` successes per 1000 ended, or None if no row reached it."""
+    hits = np.flatnonzero(seed["successes"] >= threshold)
+    if not len(hits):
+        return None
+    return float(seed["env_steps"][hits[0]]), float(seed["wall"][hits[0]])
+
+
+def speed_table(runs: list[dict], thresholds: tuple[int, ...] = THRESHOLDS) -> str:
+    """A markdown table of how soon each run learned: for each threshold, the env steps
+    and the wall time per seed at which each seed's first training row reached it
+    (lowest-highest seed; the seeds whose rows never did are counted).  A row holds as
+    many trials as its run's ``trials``, so runs of smaller rows reach a threshold by
+    chance more readily."""
+    cells = " | ".join(f"env steps to {t} | wall time to {t}" for t in thresholds)
+    lines = [f"| run | seeds | {cells} |", "|" + "---|" * (2 + 2 * len(thresholds))]
+    for c in runs:
+        seeds = [s for s in c["seeds"].values() if len(s["successes"])]
+        row = [c["name"], str(len(seeds))]
+        for t in thresholds:
+            reached = [r for r in (first_reach(s, t) for s in seeds) if r is not None]
+            never = f" ({len(seeds) - len(reached)} never)" if len(reached) < len(seeds) else ""
+            if not reached:
+                row += ["never", "never"]
+                continue
+            steps, wall = np.array(reached).T
+            row += [_span(steps, ",.0f") + never, _span(wall, ".3g") + " s"]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def _span(values: np.ndarray, spec: str) -> str:
+    """``lowest–highest`` of ``values`` in the format ``spec``, or the one value."""
+    low, high = format(values.min(), spec), format(values.max(), spec)
+    return low if low == high else f"{low}–{high}"
 
 
 def figure(runs: list[dict], path: Path, title: str = "") -> None:

@@ -1,0 +1,34 @@
+"""armrl compare's tables, on curves made up to know their answers."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from armrl.tools.compare import first_reach, speed_table
+
+
+def seed(successes, env_steps, wall) -> dict[str, np.ndarray]:
+    return {key: np.array(value, dtype=float) for key, value in
+            (("successes", successes), ("env_steps", env_steps), ("wall", wall),
+             ("mean_steps", np.ones(len(successes))))}  # fmt: skip
+
+
+def test_speed_table_gives_each_seeds_first_row_past_each_threshold():
+    a = seed([500, 860, 800, 995], [1000, 2000, 3000, 4000], [1.0, 2.0, 3.0, 4.0])
+    b = seed([870, 900, 990, 999], [1500, 2500, 3500, 4500], [0.5, 1.0, 1.5, 2.0])
+    c = seed([100, 200], [1000, 2000], [10.0, 20.0])
+    assert first_reach(a, 850) == (2000.0, 2.0)  # the first, not the row after a dip
+    assert first_reach(b, 990) == (3500.0, 1.5) and first_reach(c, 850) is None
+    runs = [
+        {"name": "both", "seeds": {0: a, 1: b}},
+        {"name": "one", "seeds": {0: a, 1: c}},
+        {"name": "none", "seeds": {0: c}},
+    ]
+    lines = speed_table(runs).splitlines()
+    assert lines[0] == (
+        "| run | seeds | env steps to 850 | wall time to 850 | env steps to 990 "
+        "| wall time to 990 |"
+    )
+    assert lines[2] == "| both | 2 | 1,500–2,000 | 0.5–2 s | 3,500–4,000 | 1.5–4 s |"
+    assert lines[3] == "| one | 2 | 2,000 (1 never) | 2 s | 4,000 (1 never) | 4 s |"
+    assert lines[4] == "| none | 1 | never | never | never | never |"
