@@ -81,6 +81,9 @@ def test_runs_of_some_seeds_each_merge_into_the_whole_run(tmp_path, sequential, 
     assert "is one of the runs merged" in capsys.readouterr().err
     assert main(["merge", str(first), str(last), "--out", str(out)]) == 2
     assert "add --force" in capsys.readouterr().err
+    assert main(["merge", str(first), str(sequential), "--out", str(out), "--force"]) == 2
+    assert "in another part too" in capsys.readouterr().err
+    same_run(out, sequential)  # --force deleted nothing, the parts being refused first
     assert main(["merge", str(first), str(tmp_path), "--out", str(tmp_path / "x")]) == 2
     assert "not a run directory of armrl baseline" in capsys.readouterr().err
     gap = tmp_path / "s4"

@@ -178,7 +178,7 @@ def _baseline_out(text: str, force: bool) -> Path:
 def cmd_merge(args: argparse.Namespace) -> int:
     """``armrl merge``: baseline runs of different seeds as one."""
     from armrl.tools.baseline import is_baseline
-    from armrl.tools.baseline_jobs import merge_baselines
+    from armrl.tools.baseline_jobs import check_parts, merge_baselines
 
     runs = [Path(run) for run in args.runs]
     for run in runs:
@@ -187,6 +187,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if any(out.resolve() == run.resolve() for run in runs):
         raise ConfigError(f"--out {out}: is one of the runs merged; choose another folder")
+    check_parts(runs)  # before --force deletes anything
     out = _baseline_out(args.out, args.force)
     summary = merge_baselines(runs, out, extra={"merged_from": [str(run) for run in runs]})
     seeds = ", ".join(summary["seeds"])

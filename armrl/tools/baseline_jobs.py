@@ -41,26 +41,22 @@ from armrl.tools.baseline import (
 from armrl.train.checkpoint import atomic_open
 
 PARTS = "parts"
+# what the parts' summaries must share, besides their configurations
+SHARED = ("sb3_version", "torch_version", "sb3_kwargs")
 
 
-def merge_baselines(
-    parts: list[Path],
-    out: Path,
-    config: BaselineConfig | None = None,
-    extra: dict | None = None,
-) -> dict:
-    """Merge baseline runs of one setting and different seeds into the run ``out``, and
-    return its summary.
+def check_parts(
+    parts: list[Path], config: BaselineConfig | None = None
+) -> tuple[BaselineConfig, list[dict]]:
+    """The configuration of the run that baseline runs of one setting and different seeds
+    make up, and their summaries; nothing is written.
 
     Every part must have finished its seeds (``complete`` in its summary), and their
     configurations must agree but for ``seed`` and ``seeds``, as must the versions of SB3
     and torch they trained with and the keyword arguments SB3 was given.  Their seeds must
-    not overlap, and must run from the lowest without a gap.  ``out`` gets the
-    configuration of the run the parts make up (``seed`` their lowest, ``seeds`` their
-    count; or ``config``, the run they are part of), ``metrics.csv`` with every part's
-    rows in order of seed, each part's models (copied), and a summary with every part's
-    seeds, ``complete`` once they are all of the configuration's.  The summary's
-    ``wall_seconds`` is the sum of the parts'; ``extra`` is added to it, over that.
+    not overlap, and must run from the lowest without a gap.  The run's configuration is
+    theirs with ``seed`` their lowest and ``seeds`` their count, or ``config`` (the run
+    they are part of).
 
     Raises
     ------
@@ -81,23 +77,22 @@ def merge_baselines(
         summaries.append(summary)
         configs.append(read_baseline(part))
     first, first_summary = configs[0], summaries[0]
-    shared = ("sb3_version", "torch_version", "sb3_kwargs")
-    seeds: dict[str, dict] = {}
+    seeds: set[str] = set()
     for part, mine, summary in zip(parts, configs, summaries, strict=True):
         differ = [
             key
             for key, value in dataclasses.asdict(mine).items()
             if key not in ("seed", "seeds") and value != getattr(first, key)
-        ] + [key for key in shared if summary[key] != first_summary[key]]
+        ] + [key for key in SHARED if summary[key] != first_summary[key]]
         if differ:
             raise ConfigError(
                 f"{part}: its {', '.join(differ)} differ from {parts[0]}'s; only runs of "
                 "one setting merge"
             )
-        overlap = sorted(set(summary["seeds"]) & set(seeds), key=int)
+        overlap = sorted(set(summary["seeds"]) & seeds, key=int)
         if overlap:
             raise ConfigError(f"{part}: seed(s) {', '.join(overlap)} are in another part too")
-        seeds.update(summary["seeds"])
+        seeds |= set(summary["seeds"])
     numbers = sorted(int(s) for s in seeds)
     if config is None:
         if numbers != list(range(numbers[0], numbers[0] + len(numbers))):
@@ -106,6 +101,28 @@ def merge_baselines(
                 "run from its first without one"
             )
         config = dataclasses.replace(first, seed=numbers[0], seeds=len(numbers))
+    return config, summaries
+
+
+def merge_baselines(
+    parts: list[Path],
+    out: Path,
+    config: BaselineConfig | None = None,
+    extra: dict | None = None,
+) -> dict:
+    """Merge baseline runs of one setting and different seeds into the run ``out``, and
+    return its summary.
+
+    The parts are checked first (:func:`check_parts`, which gives the merged run's
+    configuration).  ``out`` gets that configuration, ``metrics.csv`` with every part's
+    rows in order of seed, each part's models (copied), and a summary with every part's
+    seeds, ``complete`` once they are all of the configuration's.  The summary's
+    ``wall_seconds`` is the sum of the parts'; ``extra`` is added to it, over that.
+    """
+    parts = [Path(p) for p in parts]
+    config, summaries = check_parts(parts, config)
+    seeds = {seed: entry for summary in summaries for seed, entry in summary["seeds"].items()}
+    numbers = sorted(int(s) for s in seeds)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_open(out / "config.toml", "w") as fh:
@@ -116,7 +133,7 @@ def merge_baselines(
             if path.resolve() != (out / path.name).resolve():
                 shutil.copy2(path, out / path.name)
     summary = {
-        **{key: first_summary[key] for key in ("experiment", "algorithm", *shared)},
+        **{key: summaries[0][key] for key in ("experiment", "algorithm", *SHARED)},
         "hyperparameters": config.hyperparameters,
         "seeds": {str(s): seeds[str(s)] for s in numbers},
         "complete": numbers == list(range(config.seed, config.seed + config.seeds)),
