@@ -78,7 +78,10 @@ def test_runs_of_some_seeds_each_merge_into_the_whole_run(tmp_path, sequential, 
     assert main(["merge", str(first), str(sequential), "--out", str(tmp_path / "x")]) == 2
     assert "seed(s) 0, 1 are in another part too" in capsys.readouterr().err
     assert main(["merge", str(first), str(out), "--out", str(out)]) == 2
-    assert "is one of the runs merged" in capsys.readouterr().err
+    assert "is, holds or is inside one of the runs merged" in capsys.readouterr().err
+    assert main(["merge", str(first), str(last), "--out", str(first / "in"), "--force"]) == 2
+    assert main(["merge", str(first / ".."), "--out", str(first), "--force"]) == 2
+    assert "one of the runs merged" in capsys.readouterr().err and finished_seeds(first) == [0, 1]
     assert main(["merge", str(first), str(last), "--out", str(out)]) == 2
     assert "add --force" in capsys.readouterr().err
     assert main(["merge", str(first), str(sequential), "--out", str(out), "--force"]) == 2
@@ -118,10 +121,12 @@ def test_a_jobs_run_stopped_keeps_the_seeds_it_finished(tmp_path, capsys):
     assert not summary["complete"] and finished_seeds(out) == [0]
     assert evaluate_baseline(out, 3, greedy=True)["steps"].shape == (1,)
     assert part_dirs(out)[0].name == "seed-0"  # and seed 1's, if its worker had begun
-    (out / "parts" / "notes.txt").write_text("mine")
     args = [*PPO, "--seeds", "1", "--out", str(out), "--force"]
-    assert main(args) == 2 and "not only parts" in capsys.readouterr().err
-    assert (out / "model-seed0.zip").exists()  # nothing was deleted
-    (out / "parts" / "notes.txt").unlink()
+    for stray in (out / "parts" / "notes.txt", part_dirs(out)[-1] / "notes.txt"):
+        stray.write_text("mine")
+        assert main(args) == 2 and "not only parts" in capsys.readouterr().err
+        assert (out / "model-seed0.zip").exists()  # nothing was deleted
+        assert (part_dirs(out)[0] / "model-seed0.zip").exists()
+        stray.unlink()
     assert main(args) == 0
     assert not (out / "parts").exists() and finished_seeds(out) == [0]

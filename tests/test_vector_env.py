@@ -10,6 +10,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import armrl
 from armrl.config import read_toml
+from armrl.envs import spaces
 from armrl.envs.spaces import (
     action_scale,
     default_max_torque,
@@ -284,9 +285,15 @@ def test_the_bound_holds_with_gravity_in_the_plane():
     assert default_max_torque(strong) == pytest.approx(hold, rel=0.02)
 
 
-def test_the_default_torque_is_remembered_per_arm_dynamics():
+def test_the_default_torque_is_remembered_per_arm_dynamics(monkeypatch):
     """Computed once per arm's dynamics (an env is cheap to build), and told apart by what
     it depends on: the same for a reloaded scene, another for another gravity or speed."""
+    calls = []
+    monkeypatch.setattr(spaces, "worst_case_torque", lambda *a: calls.append(a) or 1.25)
+    fresh = [make_scene(sim={"dt": 0.005, "substeps": 10, "max_steps": 100,
+                             "max_speed": 37.0}) for _ in range(2)]  # fmt: skip
+    assert [default_max_torque(s) for s in (*fresh, *fresh)] == [1.25] * 4 and len(calls) == 1
+    monkeypatch.undo()
     paper, again = load_scene("paper"), load_scene("paper")
     assert dynamics_key(paper, 2000) == dynamics_key(again, 2000) != dynamics_key(paper, 100)
     sim = {"dt": 0.005, "substeps": 10, "max_steps": 100}

@@ -165,8 +165,14 @@ def _baseline_out(text: str, force: bool) -> Path:
     if not force:
         raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
     models = sorted(p for pattern in WEIGHTS for p in out.glob(pattern))
-    kept = {*RUN_FILE_NAMES, PARTS}
-    if any(p not in models and p.name not in kept for p in out.iterdir()):
+    others = [
+        p
+        for p in out.iterdir()
+        if p not in models
+        and not (p.name == PARTS and p.is_dir())
+        and (p.name not in RUN_FILE_NAMES or p.is_dir())
+    ]
+    if others:
         clear_run(out)  # refuses, naming them, before a model is deleted
     remove_parts(out)
     for path in models:
@@ -185,8 +191,13 @@ def cmd_merge(args: argparse.Namespace) -> int:
         if not is_baseline(run):
             raise ConfigError(f"{run}: not a run directory of armrl baseline")
     out = Path(args.out)
-    if any(out.resolve() == run.resolve() for run in runs):
-        raise ConfigError(f"--out {out}: is one of the runs merged; choose another folder")
+    for run in runs:
+        mine, theirs = out.resolve(), run.resolve()
+        if mine.is_relative_to(theirs) or theirs.is_relative_to(mine):
+            raise ConfigError(
+                f"--out {out}: is, holds or is inside one of the runs merged ({run}); "
+                "choose another folder"
+            )
     check_parts(runs)  # before --force deletes anything
     out = _baseline_out(args.out, args.force)
     summary = merge_baselines(runs, out, extra={"merged_from": [str(run) for run in runs]})

@@ -54,9 +54,9 @@ def check_parts(
     Every part must have finished its seeds (``complete`` in its summary), and their
     configurations must agree but for ``seed`` and ``seeds``, as must the versions of SB3
     and torch they trained with and the keyword arguments SB3 was given.  Their seeds must
-    not overlap, and must run from the lowest without a gap.  The run's configuration is
-    theirs with ``seed`` their lowest and ``seeds`` their count, or ``config`` (the run
-    they are part of).
+    not overlap.  The run's configuration is theirs with ``seed`` their lowest and
+    ``seeds`` their count, their seeds running from the lowest without a gap; or
+    ``config``, the run they are some of the seeds of (:func:`train_jobs`), unchecked.
 
     Raises
     ------
@@ -128,10 +128,11 @@ def merge_baselines(
     with atomic_open(out / "config.toml", "w") as fh:
         fh.write(tomli_w.dumps(to_table(config)))
     _merge_metrics(parts, out)
-    for part in parts:
+    for part in parts:  # a seed's model never changes: each is copied once, whole or not at all
         for path in (p for pattern in WEIGHTS for p in part.glob(pattern)):
-            if path.resolve() != (out / path.name).resolve():
-                shutil.copy2(path, out / path.name)
+            if not (out / path.name).exists():
+                with open(path, "rb") as src, atomic_open(out / path.name) as dst:
+                    shutil.copyfileobj(src, dst)
     summary = {
         **{key: summaries[0][key] for key in ("experiment", "algorithm", *SHARED)},
         "hyperparameters": config.hyperparameters,
@@ -185,15 +186,23 @@ def remove_parts(out: Path) -> None:
     armrl.ConfigError
         For anything else in ``OUT/parts``, naming it; nothing is deleted then.
     """
-    from armrl.train.runs import clear_run
+    from armrl.train.runs import RUN_FILE_NAMES, clear_run
 
     folder = Path(out) / PARTS
     if not folder.is_dir():
         return
-    others = [p.name for p in folder.iterdir() if p not in part_dirs(out)]
+    parts = part_dirs(out)
+    others = [p.name for p in folder.iterdir() if p not in parts]
+    for part in parts:  # everything checked before anything is deleted
+        weights = {p for pattern in WEIGHTS for p in part.glob(pattern)}
+        others += [
+            f"{part.name}/{p.name}"
+            for p in part.iterdir()
+            if p not in weights and (p.name not in RUN_FILE_NAMES or p.is_dir())
+        ]
     if others:
         raise ConfigError(f"--force: {folder} holds {', '.join(sorted(others))}, not only parts")
-    for part in part_dirs(out):
+    for part in parts:
         for path in (p for pattern in WEIGHTS for p in part.glob(pattern)):
             path.unlink()
         clear_run(part)
