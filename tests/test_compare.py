@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from armrl.tools.compare import first_reach, speed_table
+from armrl.tools.compare import first_reach, seconds, speed_table
 
 
 def seed(successes, env_steps, wall) -> dict[str, np.ndarray]:
@@ -32,3 +32,9 @@ def test_speed_table_gives_each_seeds_first_row_past_each_threshold():
     assert lines[2] == "| both | 2 | 1,500–2,000 | 0.5–2 s | 3,500–4,000 | 1.5–4 s |"
     assert lines[3] == "| one | 2 | 2,000 (1 never) | 2 s | 4,000 (1 never) | 4 s |"
     assert lines[4] == "| none | 1 | never | never | never | never |"
+
+
+def test_seconds_are_never_in_scientific_notation():
+    assert [seconds(x) for x in (1e-5, 0.0914, 0.6478, 224.4, 999.4, 999.6, 4533.49, 12345.6)] == [
+        "0.00001", "0.0914", "0.648", "224", "999", "1,000", "4,533", "12,346"
+    ]  # fmt: skip

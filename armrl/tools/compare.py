@@ -87,7 +87,7 @@ def table(runs: list[dict], evaluations: dict[str, dict] | None = None) -> str:
         lines.append(
             f"| {c['name']} | {len(last)} | {steps:,.0f} | {succ.mean():.1f} "
             f"({succ.min():.0f}–{succ.max():.0f}) | "
-            f"{np.mean([s['mean_steps'][-1] for s in last]):.2f} | {wall:.3g} s | "
+            f"{np.mean([s['mean_steps'][-1] for s in last]):.2f} | {seconds(wall)} s | "
             f"{steps / wall:,.0f} | {greedy_cells} |"
         )
     return "\n".join(lines)
@@ -123,14 +123,22 @@ def speed_table(runs: list[dict], thresholds: tuple[int, ...] = THRESHOLDS) -> s
                 row += ["never", "never"]
                 continue
             steps, wall = np.array(reached).T
-            row += [_span(steps, ",.0f") + never, _span(wall, ".3g") + " s"]
+            row += [_span(steps, "{:,.0f}".format) + never, _span(wall, seconds) + " s"]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
 
-def _span(values: np.ndarray, spec: str) -> str:
-    """``lowest–highest`` of ``values`` in the format ``spec``, or the one value."""
-    low, high = format(values.min(), spec), format(values.max(), spec)
+def seconds(value: float) -> str:
+    """Seconds to three significant figures, in whole seconds from 1000 on (``0.648``,
+    ``224``, ``4,460``), never in scientific notation."""
+    if value >= 999.5:
+        return f"{value:,.0f}"
+    return np.format_float_positional(float(f"{value:.3g}"), trim="-")
+
+
+def _span(values: np.ndarray, text) -> str:
+    """``lowest–highest`` of ``values`` written by ``text``, or the one value."""
+    low, high = text(values.min()), text(values.max())
     return low if low == high else f"{low}–{high}"
 
 
