@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import tempfile
 import tomllib
 
 import numpy as np
@@ -36,8 +37,11 @@ from armrl.train.runs import read_metrics  # noqa: E402
 from armrl.train.trainer import METRIC_COLUMNS, evaluation_rng  # noqa: E402
 
 
-def test_baseline_writes_run_files_that_evaluate_reads(tmp_path, capsys):
+def test_baseline_writes_run_files_that_evaluate_reads(tmp_path, capsys, monkeypatch):
     out = tmp_path / "ppo"
+    temp = tmp_path / "temp"  # SB3's default logger would make an SB3-<date> folder here
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
     args = ["baseline", "ppo", "--control", "position", "--steps", "2000", "--seeds", "2",
             "--lanes", "4", "--trials", "400", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
@@ -66,6 +70,7 @@ def test_baseline_writes_run_files_that_evaluate_reads(tmp_path, capsys):
     assert summary["complete"] and finished_seeds(out) == [0, 1]
     assert summary["seeds"]["0"]["env_steps_per_second"] > 0
     assert (out / "model-seed0.zip").is_file() and (out / "model-seed1.zip").is_file()
+    assert not list(temp.glob("SB3-*"))
     capsys.readouterr()
     assert main(["evaluate", str(out), "--trials", "40"]) == 0
     text = capsys.readouterr().out

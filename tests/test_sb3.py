@@ -92,7 +92,8 @@ def test_make_vec_env_is_reproducible_and_finite():
     assert dones > 20
 
 
-def test_ppo_trains_on_make_vec_env():
+def test_ppo_trains_on_make_vec_env(tmp_path, monkeypatch):
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))  # not an SB3-<date> folder in /tmp
     env = make_vec_env(8, seed=0, control="torque")
     assert isinstance(env, VecMonitor) and isinstance(env.venv, ArmVecEnv)
     assert env.get_attr("control") == ["torque"] * 8

@@ -350,6 +350,7 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
     summary as each seed ends) and return its summary.  ``log`` hears a line per seed."""
     sb3 = import_sb3()
     import torch
+    from stable_baselines3.common.logger import Logger
 
     torch.set_num_threads(config.threads)
     config = resolved(config)
@@ -366,6 +367,8 @@ def train_baseline(out: Path, config: BaselineConfig, log=print) -> dict:
         kwargs = sb3_kwargs(config)
         env = vec_env(config, config.lanes, seed, kwargs)
         model = cls("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
+        # SB3's own logger, even silent, makes an empty folder in the temp dir per learn()
+        model.set_logger(Logger(folder=None, output_formats=[]))
         started = time.perf_counter()
         # metrics.csv grows row by row: the seeds before, then this one's rows so far
         write = functools.partial(lambda done, mine: _write_metrics(out, done + mine), list(rows))
