@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 
 import pytest
 
@@ -128,5 +129,11 @@ def test_a_jobs_run_stopped_keeps_the_seeds_it_finished(tmp_path, capsys):
         assert (out / "model-seed0.zip").exists()  # nothing was deleted
         assert (part_dirs(out)[0] / "model-seed0.zip").exists()
         stray.unlink()
+    linked = tmp_path / "elsewhere"  # a part that is a link is not one
+    shutil.copytree(part_dirs(out)[0], linked)
+    (out / "parts" / "seed-9").symlink_to(linked)
+    assert main(args) == 2 and "seed-9, not only parts" in capsys.readouterr().err
+    assert (linked / "model-seed0.zip").exists()
+    (out / "parts" / "seed-9").unlink()
     assert main(args) == 0
     assert not (out / "parts").exists() and finished_seeds(out) == [0]

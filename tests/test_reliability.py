@@ -385,6 +385,13 @@ def test_force_only_deletes_an_armrl_run_directory(tmp_path, capsys):
     assert _files(run) == before
     (run / "notes.txt").unlink()
     (run / "plots").rmdir()
+    mine = tmp_path / "mine.csv"  # a link named as a run file is not one of armrl's files
+    mine.write_text("mine")
+    (run / "metrics.csv").rename(tmp_path / "metrics.csv")
+    (run / "metrics.csv").symlink_to(mine)
+    assert main(argv) == 2 and "holds metrics.csv." in capsys.readouterr().err
+    (run / "metrics.csv").unlink()
+    (tmp_path / "metrics.csv").rename(run / "metrics.csv")
     assert main(argv) == 0
     assert sorted(p.name for p in run.iterdir()) == sorted(
         ["config.toml", "metrics.csv", "summary.json", "agents.npz", NAME]

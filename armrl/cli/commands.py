@@ -155,29 +155,20 @@ def _baseline_out(text: str, force: bool) -> Path:
         For a folder that holds a run, without ``force``; or anything else, with it
         (nothing is deleted then).
     """
-    from armrl.tools.baseline import WEIGHTS
+    from armrl.tools.baseline import weight_files
     from armrl.tools.baseline_jobs import PARTS, remove_parts
-    from armrl.train.runs import RUN_FILE_NAMES, clear_run
+    from armrl.train.runs import check_clearable, clear_run
 
     out = check_output(text, "--out", folder=True)
     if not (out.exists() and any(out.iterdir())):
         return out
     if not force:
         raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
-    models = sorted(p for pattern in WEIGHTS for p in out.glob(pattern))
-    others = [
-        p
-        for p in out.iterdir()
-        if p not in models
-        and not (p.name == PARTS and p.is_dir())
-        and (p.name not in RUN_FILE_NAMES or p.is_dir())
-    ]
-    if others:
-        clear_run(out)  # refuses, naming them, before a model is deleted
-    remove_parts(out)
-    for path in models:
-        path.unlink()
-    clear_run(out)
+    parts = out / PARTS
+    real = parts.is_dir() and not parts.is_symlink()
+    check_clearable(out, [*weight_files(out), *([parts] if real else [])])
+    remove_parts(out)  # checks every part before it deletes any
+    clear_run(out, weight_files(out))
     return out
 
 

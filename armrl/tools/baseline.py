@@ -80,6 +80,11 @@ HYPERPARAMETERS = {"default": {name: {} for name in ALGORITHMS}, "zoo": ZOO}
 WEIGHTS = ("model-seed*.zip", "vecnormalize-seed*.pkl")
 
 
+def weight_files(run: Path) -> list[Path]:
+    """The files of ``run``'s learned state (:data:`WEIGHTS`)."""
+    return sorted(p for pattern in WEIGHTS for p in Path(run).glob(pattern))
+
+
 @dataclasses.dataclass(frozen=True)
 class BaselineConfig:
     """A baseline run: an SB3 algorithm on the task, trained for ``steps`` env steps."""

@@ -31,11 +31,11 @@ import tomli_w
 from armrl.config import from_table, to_table
 from armrl.errors import ConfigError
 from armrl.tools.baseline import (
-    WEIGHTS,
     BaselineConfig,
     read_baseline,
     resolved,
     train_baseline,
+    weight_files,
     write_summary,
 )
 from armrl.train.checkpoint import atomic_open
@@ -129,7 +129,7 @@ def merge_baselines(
         fh.write(tomli_w.dumps(to_table(config)))
     _merge_metrics(parts, out)
     for part in parts:  # a seed's model never changes: each is copied once, whole or not at all
-        for path in (p for pattern in WEIGHTS for p in part.glob(pattern)):
+        for path in weight_files(part):
             if not (out / path.name).exists():
                 with open(path, "rb") as src, atomic_open(out / path.name) as dst:
                     shutil.copyfileobj(src, dst)
@@ -173,8 +173,10 @@ def _train_part(task: tuple[str, dict]) -> str:
 
 def part_dirs(out: Path) -> list[Path]:
     """The part directories a run of :func:`train_jobs` has left in ``out`` (none once
-    every part has been merged)."""
-    return sorted(p for p in (Path(out) / PARTS).glob("seed-*") if p.is_dir())
+    every part has been merged; never a link)."""
+    return sorted(
+        p for p in (Path(out) / PARTS).glob("seed-*") if p.is_dir() and not p.is_symlink()
+    )
 
 
 def remove_parts(out: Path) -> None:
@@ -186,26 +188,19 @@ def remove_parts(out: Path) -> None:
     armrl.ConfigError
         For anything else in ``OUT/parts``, naming it; nothing is deleted then.
     """
-    from armrl.train.runs import RUN_FILE_NAMES, clear_run
+    from armrl.train.runs import clear_run, foreign_entries
 
     folder = Path(out) / PARTS
-    if not folder.is_dir():
+    if not folder.is_dir() or folder.is_symlink():
         return
     parts = part_dirs(out)
     others = [p.name for p in folder.iterdir() if p not in parts]
     for part in parts:  # everything checked before anything is deleted
-        weights = {p for pattern in WEIGHTS for p in part.glob(pattern)}
-        others += [
-            f"{part.name}/{p.name}"
-            for p in part.iterdir()
-            if p not in weights and (p.name not in RUN_FILE_NAMES or p.is_dir())
-        ]
+        others += [f"{part.name}/{name}" for name in foreign_entries(part, weight_files(part))]
     if others:
         raise ConfigError(f"--force: {folder} holds {', '.join(sorted(others))}, not only parts")
     for part in parts:
-        for path in (p for pattern in WEIGHTS for p in part.glob(pattern)):
-            path.unlink()
-        clear_run(part)
+        clear_run(part, weight_files(part))
         part.rmdir()
     folder.rmdir()
 

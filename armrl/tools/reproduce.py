@@ -46,7 +46,7 @@ from armrl.tools.report import (
 )
 from armrl.train.presets import EXPERIMENTS, TrainConfig, preset
 from armrl.train.runs import (
-    RUN_FILE_NAMES,
+    foreign_entries,
     load_agents,
     read_config,
     read_metrics,
@@ -107,11 +107,7 @@ def _foreign_runs(runs: Path) -> list[str]:
         if run.name not in EXPERIMENTS or run.is_symlink() or not run.is_dir():
             foreign.append(run.name)
             continue
-        foreign += [
-            f"{run.name}/{p.name}"
-            for p in run.iterdir()
-            if not (p.name in RUN_FILE_NAMES and _plain_file(p))
-        ]
+        foreign += [f"{run.name}/{name}" for name in foreign_entries(run)]
     return foreign
 
 

@@ -28,6 +28,7 @@ import json
 import time
 import tomllib
 import zipfile
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -288,23 +289,41 @@ def save_cycle(out: Path, trainer: Trainer, wall: float) -> None:
     write_agents(out, trainer)
 
 
-def clear_run(out: Path) -> None:
-    """Delete the run in ``out`` (``armrl train --force``), refusing a directory that holds
-    anything but armrl's own run files (:data:`RUN_FILE_NAMES`).
+def foreign_entries(folder: Path, allowed: Iterable[Path] = ()) -> list[str]:
+    """The names of the entries of ``folder`` that are neither armrl's run files (plain
+    files, never links, named in :data:`RUN_FILE_NAMES`) nor among ``allowed``: what
+    ``--force`` must not delete."""
+    allowed = set(allowed)
+    return sorted(
+        p.name
+        for p in folder.iterdir()
+        if p not in allowed
+        and not (p.name in RUN_FILE_NAMES and p.is_file() and not p.is_symlink())
+    )
+
+
+def check_clearable(out: Path, allowed: Iterable[Path] = ()) -> None:
+    """Refuse to clear ``out`` if it holds anything but run files and ``allowed``.
 
     Raises
     ------
     armrl.ConfigError
-        Naming the unexpected entries; nothing is deleted.
+        Naming the unexpected entries (:func:`foreign_entries`).
     """
-    entries = sorted(out.iterdir())
-    unexpected = [p.name for p in entries if p.name not in RUN_FILE_NAMES or p.is_dir()]
-    if unexpected:
+    foreign = foreign_entries(out, allowed)
+    if foreign:
         raise ConfigError(
             f"--force: {out} does not look like an armrl run directory; it also holds "
-            f"{', '.join(unexpected)}. Nothing was deleted; choose another --out"
+            f"{', '.join(foreign)}. Nothing was deleted; choose another --out"
         )
-    for path in entries:
+
+
+def clear_run(out: Path, also: Iterable[Path] = ()) -> None:
+    """Delete the run in ``out`` (``armrl train --force``) and the files ``also``, refusing
+    a directory that holds anything else (:func:`check_clearable`: nothing is deleted then).
+    """
+    check_clearable(out, also)
+    for path in sorted(out.iterdir()):
         path.unlink()
 
 
