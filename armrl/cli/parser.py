@@ -65,6 +65,7 @@ def _package_dir(p: argparse.ArgumentParser) -> None:
 
 def _train(sub) -> None:
     from armrl.train.presets import EXPERIMENTS, TrainConfig
+    from armrl.train.session import CONFIG_OPTIONS
 
     fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
     p = _parser(sub, "train", "train one of the four experiments")
@@ -78,10 +79,10 @@ def _train(sub) -> None:
         "--resume",
         metavar="RUN_DIR",
         help="continue a run from its last checkpoint, with its own config.toml (only "
-        "--cycles, to train on past the planned number, and --threads may change); "
-        "default: a new run",
+        "--cycles and --steps, to train on past the planned budget, and --threads may "
+        "change); default: a new run",
     )
-    for name in ("cycles", "trials", "seeds", "seed", "threads"):
+    for name in CONFIG_OPTIONS:
         doc, default = fields[name].metadata["doc"], fields[name].default
         p.add_argument(f"--{name}", type=integer(), help=f"{doc}; default {default}, or --config's")
     p.add_argument("--scene", help=SCENE_HELP)

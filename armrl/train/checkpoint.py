@@ -139,14 +139,14 @@ def _show(table: dict[str, Any], key: str) -> str:
 
 def config_differences(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
     """The keys in which two configuration tables differ, each as ``key: A in the checkpoint,
-    B in this run`` (``unset`` for a missing key); ``cycles`` is not compared, since a
-    resumed run may train on past its planned number of cycles, nor ``threads``, which
-    changes no result (:mod:`armrl.sim.threads`)."""
+    B in this run`` (``unset`` for a missing key); ``cycles`` and ``steps`` are not
+    compared, since a resumed run may train on past its planned budget, nor ``threads``,
+    which changes no result (:mod:`armrl.sim.threads`)."""
     a, b = _flat(saved), _flat(current)
     unset = object()
     return [
         f"{key}: {_show(a, key)} in the checkpoint, {_show(b, key)} in this run"
-        for key in sorted((a.keys() | b.keys()) - {"cycles", "threads"})
+        for key in sorted((a.keys() | b.keys()) - {"cycles", "steps", "threads"})
         if a.get(key, unset) != b.get(key, unset)
     ]
 

@@ -82,6 +82,12 @@ class TrainConfig:
     )
     control: str = field("position", choices=("position", "torque"))
     cycles: int = field(10, ge=1, doc="training cycles")
+    steps: int = field(
+        0,
+        ge=0,
+        doc="env steps a seed: a seed stops after the cycle in which it reaches them, the "
+        "run when every seed has or at --cycles (0: no such budget)",
+    )
     trials: int = field(5000, ge=1, doc="trials per cycle (the paper's 5000)")
     seeds: int = field(1, ge=1, le=4096, doc="independent learners, one lane each")
     seed: int = field(0, ge=0, le=SEED_MAX, doc="seed of lane 0; lane k uses seed + k")

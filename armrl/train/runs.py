@@ -160,7 +160,7 @@ def write_summary(out: Path, trainer: Trainer, wall: float) -> dict:
     of the whole run.  A cycle cut short by a kill counts neither its time nor its steps.
     """
     cfg = trainer.config
-    last = {int(r["seed"]): r for r in trainer.rows if r["cycle"] == trainer.cycle}
+    last = {int(r["seed"]): r for r in trainer.last_rows()}
     summary = {
         "experiment": cfg.experiment,
         "cycles": trainer.cycle,
@@ -332,7 +332,8 @@ def train_run(
     config: TrainConfig,
     on_cycle=None,
 ) -> dict:
-    """Train the run directory ``out`` to ``config.cycles`` cycles; return its summary.
+    """Train the run directory ``out`` to ``config.cycles`` cycles (or its budget of env
+    steps, ``config.steps``); return its summary.
 
     The directory is created if needed.  Training resumes from its checkpoint exactly, or
     starts from cycle 0 if it has none (:func:`resume_run`).  After every cycle the
@@ -357,7 +358,7 @@ def train_run(
     out.mkdir(parents=True, exist_ok=True)
     trainer, wall = resume_run(out, config)
     started = time.perf_counter()
-    while trainer.cycle < config.cycles:
+    while not trainer.finished:
         rows = trainer.run_cycle()
         save_cycle(out, trainer, wall + time.perf_counter() - started)
         if on_cycle is not None:

@@ -60,8 +60,8 @@ class TrainOptions:
         One of :data:`armrl.train.presets.EXPERIMENTS`, for a new run.
     resume
         The run directory to continue (``--resume``).
-    cycles, trials, seeds, seed, threads
-        Values of the config keys of the same names.
+    cycles, steps, trials, seeds, seed, threads
+        Values of the config keys of the same names (:data:`CONFIG_OPTIONS`).
     scene, urdf
         Files that replace the preset's scene and arm.
     package_dir
@@ -82,6 +82,7 @@ class TrainOptions:
     experiment: str | None = None
     resume: str | Path | None = None
     cycles: int | None = None
+    steps: int | None = None
     trials: int | None = None
     seeds: int | None = None
     seed: int | None = None
@@ -97,6 +98,10 @@ class TrainOptions:
 
 
 # -- the configuration of a new run -------------------------------------------------------------
+# the options of `armrl train` that set the config key of their name
+CONFIG_OPTIONS = ("cycles", "steps", "trials", "seeds", "seed", "threads")
+
+
 def apply_override(table: dict, assignment: str) -> None:
     """Apply one ``--set`` assignment to a config table, in place.
 
@@ -139,7 +144,7 @@ def train_config(options: TrainOptions) -> TrainConfig:
         For an unreadable config file, a bad assignment, or an invalid key or value.
     """
     table = read_toml(Path(options.config)) if options.config else {}
-    for name in ("cycles", "trials", "seeds", "seed", "threads"):
+    for name in CONFIG_OPTIONS:
         if getattr(options, name) is not None:
             table[name] = getattr(options, name)
     for name, kind in (("scene", "scenes"), ("urdf", "urdf")):  # relative to here: resolved
@@ -197,13 +202,15 @@ def start_run(options: TrainOptions) -> tuple[Trainer, Path, float]:
         if given:
             raise ConfigError(
                 f"--resume continues {options.resume} with its own config.toml: "
-                f"{', '.join(given)} cannot be given with it (only --cycles, to train on past "
-                "the planned number of cycles, --threads, which changes no result, and --view)"
+                f"{', '.join(given)} cannot be given with it (only --cycles and --steps, to "
+                "train on past the planned budget, --threads, which changes no result, and "
+                "--view)"
             )
         out = Path(options.resume)
         config = read_config(out)
-        if options.cycles is not None:  # train on past the planned number of cycles
-            config = dataclasses.replace(config, cycles=options.cycles)
+        for name in ("cycles", "steps"):  # train on past the planned budget
+            if getattr(options, name) is not None:
+                config = dataclasses.replace(config, **{name: getattr(options, name)})
         if options.threads is not None:  # the split of the lanes: the same results
             config = dataclasses.replace(config, threads=options.threads)
         trainer, wall = resume_run(out, config)
@@ -232,9 +239,10 @@ def start_run(options: TrainOptions) -> tuple[Trainer, Path, float]:
         clear_run(out)
     out.mkdir(parents=True, exist_ok=True)
     write_config(out, config)
+    until = f", each seed until {config.steps} env steps" if config.steps else ""
     print(
         f"armrl train {config.experiment}: {config.seeds} seed(s) x {config.cycles} cycle(s) "
-        f"x {config.trials} trials -> {out}"
+        f"x {config.trials} trials{until} -> {out}"
     )
     return trainer, out, 0.0
 
@@ -272,7 +280,8 @@ class ProgressLine:
     ) -> None:
         self.trainer, self.started, self.every = trainer, started, every
         self.check, self.show_rate = check, show_rate
-        self.total = trainer.config.trials * trainer.config.seeds
+        self.lanes = int(trainer.training().sum())  # that train in this cycle
+        self.total = trainer.config.trials * self.lanes
         self.steps = trainer.total_steps  # before this cycle
         self.calls = 0
         self.shown = 0.0  # when the line was last drawn
@@ -288,7 +297,7 @@ class ProgressLine:
         cfg = self.trainer.config
         rate = ""
         if self.show_rate:
-            steps = self.steps + self.calls * self.every * cfg.seeds
+            steps = self.steps + self.calls * self.every * self.lanes
             rate = f"  {steps / max(now - self.started, 1e-9):9.0f} steps/s"
         sys.stderr.write(
             f"\rcycle {self.trainer.cycle + 1}/{cfg.cycles}  trials {trials}/{self.total}  "
@@ -405,7 +414,7 @@ def run_session(
             print(f"armrl train: {notice}", file=sys.stderr, flush=True)
         started = time.perf_counter()
         steps_before = trainer.total_steps
-        while trainer.cycle < config.cycles:
+        while not trainer.finished:
             every = PROGRESS_STEPS if view is None else 1  # the live view says when it wants
             on_step = ProgressLine(trainer, started, every, stops.check, show_rate=view is None)
             in_cycle = True
@@ -415,11 +424,12 @@ def run_session(
             rate = (trainer.total_steps - steps_before) / (time.perf_counter() - started)
             mean = {k: np.mean([r[k] for r in rows]) for k in rows[0] if k != "experiment"}
             ProgressLine.clear()
+            lanes = f"  ({len(rows)} of {config.seeds} seeds)" if len(rows) < config.seeds else ""
             print(
                 f"cycle {trainer.cycle:4d}  successes {mean['successes']:8.1f}/{config.trials}  "
                 f"steps/trial {mean['mean_steps']:6.2f}  collisions {mean['collisions']:7.1f}  "
                 f"limits {mean['joint_limits']:7.1f}  V(start) {mean['v_start']:+.3f}  "
-                f"{rate:9.0f} steps/s",
+                f"{rate:9.0f} steps/s{lanes}",
                 flush=True,
             )
             stops.check()  # a signal that came after the cycle's last step: the cycle is kept
@@ -443,9 +453,10 @@ def run_session(
             view.close()
     summary = write_summary(out, trainer, wall + time.perf_counter() - started)
     if trainer.total_steps == steps_before:
+        budget = f" or its {config.steps} env steps a seed" if config.steps else ""
         print(
-            f"armrl train: {out} has done its {config.cycles} cycle(s): nothing left to do "
-            "(--resume with a larger --cycles trains on)"
+            f"armrl train: {out} has done its {config.cycles} cycle(s){budget}: nothing left "
+            "to do (--resume with a larger --cycles or --steps trains on)"
         )
         return 0
     print(

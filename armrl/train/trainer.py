@@ -6,7 +6,8 @@ of at most ``sim.max_steps`` control steps from a random collision-free start.
 Within a cycle every lane runs its own trials; a lane that has finished its
 cycle's trials no longer acts, learns or counts until the others have finished
 theirs, so cycles end together and a lane's numbers never depend on the lanes
-beside it.
+beside it.  With a budget of env steps (``config.steps``) a lane that has reached it
+sits the later cycles out the same way, and has no rows for them.
 
 Per lane and cycle the loop records the figures of the paper's Figure 3
 (successes and steps) and what the pitfalls of this task make worth watching:
@@ -107,10 +108,38 @@ class Trainer:
         run after armrl is installed or edited (:data:`COMPILE_NOTICE`)."""
         return fused.supported(self.sim, self.agent) and not fused.compiled(self.agent.kind)
 
+    def lane_steps(self) -> np.ndarray:
+        """The env steps each lane has trained so far ``(B,)``, summed over its rows."""
+        lane = {int(seed): k for k, seed in enumerate(self.seeds)}
+        steps = np.zeros(len(self.seeds), dtype=np.int64)
+        for row in self.rows:
+            steps[lane[int(row["seed"])]] += int(row["steps"])
+        return steps
+
+    def training(self) -> np.ndarray:
+        """The lanes that train in the next cycle ``(B,)``: all of them, or with a budget
+        of env steps (``config.steps``) those that have not reached it."""
+        if not self.config.steps:
+            return np.ones(len(self.seeds), dtype=bool)
+        return self.lane_steps() < self.config.steps
+
+    @property
+    def finished(self) -> bool:
+        """Whether the run is over: ``config.cycles`` trained, or every lane has reached
+        the budget of env steps."""
+        return self.cycle >= self.config.cycles or not self.training().any()
+
+    def last_rows(self) -> list[dict]:
+        """Each seed's last metric row, in seed order (a seed that stopped at its budget of
+        env steps has none in the cycles after)."""
+        last = {int(row["seed"]): row for row in self.rows}
+        return [last[int(seed)] for seed in self.seeds if int(seed) in last]
+
     def run_cycle(
         self, on_step: Callable[[int, int], None] | None = None, every: int = 1
     ) -> list[dict]:
-        """Train every lane for one cycle of ``config.trials`` trials; return its metric rows.
+        """Train the lanes of :meth:`training` for one cycle of ``config.trials`` trials;
+        return their metric rows.
 
         ``on_step(trials, successes)`` is called after every ``every`` control steps (and
         after the cycle's last) with the totals over lanes so far in this cycle (for
@@ -121,11 +150,13 @@ class Trainer:
         (:mod:`armrl.train.fused`).
         """
         cfg, sim, agent = self.config, self.sim, self.agent
-        lanes = np.arange(cfg.seeds)
+        active = self.training()
+        lanes = np.flatnonzero(active)
+        if not lanes.size:
+            raise ValueError("every lane has reached its budget of env steps: no cycle to run")
         counts = np.zeros((cfg.seeds, 7))
         trials = np.zeros(cfg.seeds, dtype=np.int64)
         v_start = np.zeros(cfg.seeds)
-        active = np.ones(cfg.seeds, dtype=bool)
         self.sampler.reset(lanes)
         v_start += agent.value(observe(sim, agent))
         run_lanes(sim, self.sampler, agent, active, trials, counts, cfg.trials, v_start,
@@ -133,8 +164,8 @@ class Trainer:
         self.cycle += 1
         self.total_steps += int(counts[:, STEPS].sum())
         rows = []
-        for lane, seed in enumerate(self.seeds):
-            c = counts[lane]
+        for lane in lanes:
+            seed, c = self.seeds[lane], counts[lane]
             crashes = c[COLLISIONS] + c[JOINT_LIMITS]
             rows.append(
                 {

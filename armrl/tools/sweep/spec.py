@@ -151,7 +151,7 @@ def _random_specs(table: Any) -> dict[str, dict]:
             raise ConfigError(f"{where}: low must be < high, got {spec['low']} and {spec['high']}")
         if log and spec["low"] <= 0:
             raise ConfigError(f"{where}.low: must be > 0 with log = true, got {spec['low']}")
-        if key in ("experiment", "seed", "seeds", "scene", "urdf"):
+        if key in ("experiment", "seed", "seeds", "scene", "urdf", "steps"):
             raise ConfigError(f"{where}: {key} cannot be sampled at random")
         out[key] = {"low": float(spec["low"]), "high": float(spec["high"]), "log": log}
     return out
@@ -264,6 +264,8 @@ def parse_sweep(table: dict, path: Path | str = "sweep.toml") -> Sweep:
     except ConfigError as exc:
         raise ConfigError(f"config: {file}: {exc}" if file else f"config.{exc}") from None
     seeds = _seeds(table.get("seeds", base_config.seeds), base_config.seed)
+    if base_config.steps:
+        raise ConfigError("config.steps: a sweep's budget is its cycles; leave steps at 0")
 
     grid = table.get("grid", {})
     if not isinstance(grid, dict):
@@ -274,6 +276,8 @@ def parse_sweep(table: dict, path: Path | str = "sweep.toml") -> Sweep:
             raise ConfigError(f"grid.{key}: expected a non-empty list of values, got {values!r}")
         if key in ("seed", "seeds"):
             raise ConfigError(f"grid.{key}: set the seeds with the top-level `seeds` key")
+        if key == "steps":
+            raise ConfigError("grid.steps: a sweep's budget is its cycles; sweep cycles")
     if file_experiment and "experiment" in grid:
         raise ConfigError(
             f"grid.experiment: the config file {file} sets experiment = {file_experiment!r} "
