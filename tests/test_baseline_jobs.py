@@ -137,3 +137,17 @@ def test_a_jobs_run_stopped_keeps_the_seeds_it_finished(tmp_path, capsys):
     (out / "parts" / "seed-9").unlink()
     assert main(args) == 0
     assert not (out / "parts").exists() and finished_seeds(out) == [0]
+
+
+def test_force_deletes_a_models_temporary_file_but_not_a_folder_named_as_a_model(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = [*PPO, "--seeds", "1", "--out", str(out)]
+    assert main(args) == 0
+    (out / "model-seed5.zip").mkdir()
+    assert main([*args, "--force"]) == 2
+    assert "holds model-seed5.zip." in capsys.readouterr().err
+    assert (out / "config.toml").exists() and (out / "model-seed0.zip").exists()
+    (out / "model-seed5.zip").rmdir()
+    (out / "model-seed0.zip.tmp").write_bytes(b"left by a kill during a merge's copy")
+    assert main([*args, "--force"]) == 0
+    assert not (out / "model-seed0.zip.tmp").exists() and (out / "model-seed0.zip").exists()

@@ -390,6 +390,7 @@ def test_force_only_deletes_an_armrl_run_directory(tmp_path, capsys):
     (run / "metrics.csv").rename(tmp_path / "metrics.csv")
     (run / "metrics.csv").symlink_to(mine)
     assert main(argv) == 2 and "holds metrics.csv." in capsys.readouterr().err
+    assert mine.read_text() == "mine" and (run / "metrics.csv").is_symlink()
     (run / "metrics.csv").unlink()
     (tmp_path / "metrics.csv").rename(run / "metrics.csv")
     assert main(argv) == 0

@@ -5,6 +5,7 @@ exactly."""
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -47,8 +48,11 @@ def test_each_seed_stops_after_the_cycle_that_reaches_its_budget(budget_run, cap
     summary = json.loads((budget_run / "summary.json").read_text())
     assert summary["cycles"] == max(len(r) for r in rows.values())
     assert summary["total_steps"] == sum(int(r["steps"]) for v in rows.values() for r in v)
-    for seed, seed_rows in rows.items():  # a seed's final block is its own last row
-        assert summary["final"][str(seed)]["successes"] == seed_rows[-1]["successes"]
+    for seed, seed_rows in rows.items():  # a seed's final block: its last row, its totals
+        final = summary["final"][str(seed)]
+        assert final["successes"] == seed_rows[-1]["successes"]
+        assert final["cycles"] == len(seed_rows)
+        assert final["env_steps"] == sum(int(r["steps"]) for r in seed_rows)
     assert read_config(budget_run).steps == STEPS
     assert len({len(r) for r in rows.values()}) > 1, "the seeds should stop at different cycles"
 
@@ -77,13 +81,31 @@ def test_a_resumed_budget_run_goes_on_exactly(budget_run, tmp_path, capsys):
         np.testing.assert_array_equal(a["weights"], b["weights"])
     capsys.readouterr()
     assert main(["train", "--resume", str(part), "--cycles", "50"]) == 0
-    assert "nothing left to do" in capsys.readouterr().out
-    # a larger budget trains every seed on, to it
+    assert f"has done its {STEPS} env steps a seed: nothing left to do" in capsys.readouterr().out
+    # a budget that cannot be is refused, naming the key, and the run is left as it was
+    before = (part / "config.toml").read_text()
+    assert main(["train", "--resume", str(part), "--steps", "-5"]) == 2
+    assert "steps" in capsys.readouterr().err and (part / "config.toml").read_text() == before
+    # a larger budget trains every seed on, as a run given it from the start: each seed's
+    # cycles are its own, without the gaps of the cycles it sat out
     assert main(["train", "--resume", str(part), "--cycles", "50", "--steps", "900"]) == 0
-    for seed_rows in _per_seed(part).values():
-        steps = np.cumsum([int(r["steps"]) for r in seed_rows])
-        assert steps[-1] >= 900 and steps[-2] < 900
+    fresh = tmp_path / "fresh"
+    _train(fresh, "--cycles", "50", "--seeds", "3", "--steps", "900")
+    assert _per_seed(part) == _per_seed(fresh)  # in the file, in the order they were trained
+    with np.load(part / "agents.npz") as a, np.load(fresh / "agents.npz") as b:
+        np.testing.assert_array_equal(a["weights"], b["weights"])
     assert read_config(part).steps == 900
+    summary = json.loads((part / "summary.json").read_text())
+    assert summary["cycles"] == json.loads((fresh / "summary.json").read_text())["cycles"]
+
+
+def test_cycles_cap_each_seed_and_say_who_fell_short(tmp_path, capsys):
+    out = tmp_path / "run"
+    _train(out, "--cycles", "2", "--seeds", "2", "--steps", "100000")
+    assert [(r["seed"], r["cycle"]) for r in read_metrics(out)] == [(0, 1), (1, 1), (0, 2), (1, 2)]
+    assert "2 of 2 seed(s) (0, 1) ended at --cycles 2 short of --steps 100000" in (
+        capsys.readouterr().out
+    )
 
 
 def test_without_a_budget_every_seed_trains_every_cycle(tmp_path):
@@ -120,3 +142,4 @@ def test_a_checkpoint_written_before_the_budget_existed_resumes(tmp_path):
         np.savez(fh, **arrays)
     assert main(["train", "--resume", str(run), "--cycles", "2"]) == 0
     assert read_metrics(run) == read_metrics(whole)
+    assert tomllib.loads((run / "config.toml").read_text())["steps"] == 0

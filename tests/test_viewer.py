@@ -1090,3 +1090,25 @@ def test_live_frames_of_an_arm_the_planar_model_does_not_take(tmp_path):
     tip = scene.arm.end_effector(trail)
     assert kind == b"set_object"
     np.testing.assert_allclose(xyz[0:-1:2, :2][:9], tip[:-1], atol=1e-6)
+
+
+def test_the_live_view_follows_a_lane_that_trains(scene):
+    """A lane that has trained its budget of env steps sits the later cycles out: before
+    each cycle the view keeps its lane if it trains, else moves to the first that does,
+    and draws that lane from then on."""
+    sim = BatchSim(scene, 3, "position")
+    sim.q[:] = [[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]]
+    with Viewer(scene) as viewer:
+        view = TrainingView(viewer, sim)
+        trails = _watch_frames(view)
+        try:
+            assert view.follow(np.array([True, False, True])) is None and view.lane == 0
+            assert view.follow(np.array([False, False, False])) is None and view.lane == 0
+            assert view.follow(np.array([False, False, True])) == 2 and view.lane == 2
+            view.frame()
+            np.testing.assert_array_equal(trails[-1][-1], [0.5, 0.6])
+            sim.q[2] = [0.7, 0.8]  # the view reads the lane's state where the simulator keeps it
+            view.frame()
+            np.testing.assert_array_equal(trails[-1][-1], [0.7, 0.8])
+        finally:
+            view.close()

@@ -80,9 +80,13 @@ HYPERPARAMETERS = {"default": {name: {} for name in ALGORITHMS}, "zoo": ZOO}
 WEIGHTS = ("model-seed*.zip", "vecnormalize-seed*.pkl")
 
 
-def weight_files(run: Path) -> list[Path]:
-    """The files of ``run``'s learned state (:data:`WEIGHTS`)."""
-    return sorted(p for pattern in WEIGHTS for p in Path(run).glob(pattern))
+def weight_files(run: Path, temporary: bool = False) -> list[Path]:
+    """The files of ``run``'s learned state (:data:`WEIGHTS`; with ``temporary``, also
+    those their atomic writes left: what ``--force`` deletes), plain files only, never a
+    link or a folder."""
+    patterns = (*WEIGHTS, *(f"{pattern}.tmp" for pattern in WEIGHTS if temporary))
+    found = {p for pattern in patterns for p in Path(run).glob(pattern)}
+    return sorted(p for p in found if p.is_file() and not p.is_symlink())
 
 
 @dataclasses.dataclass(frozen=True)

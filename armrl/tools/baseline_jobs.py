@@ -196,11 +196,12 @@ def remove_parts(out: Path) -> None:
     parts = part_dirs(out)
     others = [p.name for p in folder.iterdir() if p not in parts]
     for part in parts:  # everything checked before anything is deleted
-        others += [f"{part.name}/{name}" for name in foreign_entries(part, weight_files(part))]
+        weights = weight_files(part, temporary=True)
+        others += [f"{part.name}/{name}" for name in foreign_entries(part, weights)]
     if others:
         raise ConfigError(f"--force: {folder} holds {', '.join(sorted(others))}, not only parts")
     for part in parts:
-        clear_run(part, weight_files(part))
+        clear_run(part, weight_files(part, temporary=True))
         part.rmdir()
     folder.rmdir()
 

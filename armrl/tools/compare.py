@@ -142,10 +142,25 @@ def _span(values: np.ndarray, text) -> str:
     return low if low == high else f"{low}–{high}"
 
 
+def on_grid(seeds: list[dict], xkey: str, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """The seeds' ``key`` against their ``xkey`` on common points: ``x`` ``(n,)`` over the
+    range every seed's rows cover (``n`` the most rows of a seed; evenly spaced, or evenly
+    on a log scale for ``wall``) and ``y`` ``(seeds, n)``, each seed's rows interpolated
+    linearly.  A single seed keeps its own rows."""
+    if len(seeds) == 1:
+        return seeds[0][xkey], seeds[0][key][None]
+    lo = max(s[xkey][0] for s in seeds)
+    hi = min(s[xkey][-1] for s in seeds)
+    n = max(len(s[xkey]) for s in seeds)
+    spaced = np.geomspace if xkey == "wall" and lo > 0 else np.linspace
+    x = spaced(lo, hi, n) if hi > lo else np.array([hi])
+    return x, np.array([np.interp(x, s[xkey], s[key]) for s in seeds])
+
+
 def figure(runs: list[dict], path: Path, title: str = "") -> None:
     """Successes per 1000 trials (top) and steps per trial (bottom), in training, against
     env steps (left) and wall time per seed (right, logarithmic): each run's mean over its
-    seeds, the range of its seeds shaded."""
+    seeds on common points (:func:`on_grid`), the range of its seeds shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -154,13 +169,11 @@ def figure(runs: list[dict], path: Path, title: str = "") -> None:
     fig, axes = plt.subplots(2, 2, figsize=(12, 8), sharex="col", sharey="row")
     for c in runs:
         seeds = [s for s in c["seeds"].values() if len(s["successes"])]
-        n = min(len(s["successes"]) for s in seeds)
         style = "--" if c["baseline"] else "-"
         for row, key in enumerate(("successes", "mean_steps")):
-            y = np.array([s[key][:n] for s in seeds])
             for col, xkey in enumerate(("env_steps", "wall")):
                 ax = axes[row, col]
-                x = np.mean([s[xkey][:n] for s in seeds], axis=0)
+                x, y = on_grid(seeds, xkey, key)
                 (line,) = ax.plot(x, y.mean(axis=0), style, marker="o", ms=3, label=c["name"])
                 ax.fill_between(x, y.min(axis=0), y.max(axis=0), alpha=0.15,
                                 color=line.get_color())  # fmt: skip

@@ -77,7 +77,7 @@ def step_loop(
     iteration in Python: the reference of :func:`armrl.train.fused.run_lanes` (same
     arguments), and the loop for other backends and agents.
 
-    Per step: the active lanes act, every lane is stepped, the active lanes learn (when
+    Per step: the active lanes act and are stepped (the others keep their state), learn (when
     ``v_start`` is given: training) and are tallied, lanes that have ended ``target``
     trials stop, and the others whose trial ended get a new start (where training adds
     the critic's value to ``v_start``).  ``on_step(trials, successes)`` hears the
@@ -93,7 +93,7 @@ def step_loop(
     until = next_call(None, every)  # steps until the next call of on_step
     while active.any():
         action = agent.act(observe(sim, agent), greedy=greedy, active=active)
-        result = sim.step(action)
+        result = sim.step(action, active)
         done = result.terminated | result.truncated
         if learn:
             agent.learn(observe(sim, agent), result.reward, result.terminated, done, active)

@@ -5,9 +5,12 @@ A run directory holds
 ``config.toml``
     The fully resolved :class:`~armrl.train.presets.TrainConfig`.
 ``metrics.csv``
-    One row per seed per cycle (columns :data:`~armrl.train.trainer.METRIC_COLUMNS`).
+    One row per seed per cycle it trained (columns
+    :data:`~armrl.train.trainer.METRIC_COLUMNS`; with a budget of env steps, ``steps``, a
+    seed that reached it has no rows for the cycles after).
 ``summary.json``
-    Final figures per seed, ``memory_bytes`` per agent, the training wall time (summed
+    Final figures per seed (its last row's, and the cycles and env steps it trained),
+    ``memory_bytes`` per agent, the training wall time (summed
     over the sessions of a resumed run) and steps per second over it.
 ``agents.npz``
     The learned agents of every lane (weights, eligibility queues, random streams),
@@ -161,6 +164,10 @@ def write_summary(out: Path, trainer: Trainer, wall: float) -> dict:
     """
     cfg = trainer.config
     last = {int(r["seed"]): r for r in trainer.last_rows()}
+    cycles, steps = trainer.lane_totals()
+    trained = {
+        int(s): (int(c), int(n)) for s, c, n in zip(trainer.seeds, cycles, steps, strict=True)
+    }
     summary = {
         "experiment": cfg.experiment,
         "cycles": trainer.cycle,
@@ -168,8 +175,12 @@ def write_summary(out: Path, trainer: Trainer, wall: float) -> dict:
         "seeds": [int(s) for s in trainer.seeds],
         "final": {
             str(s): {
-                k: last[s][k]
-                for k in ("successes", "mean_steps", "collisions", "joint_limits", "timeouts")
+                **{
+                    k: last[s][k]
+                    for k in ("successes", "mean_steps", "collisions", "joint_limits", "timeouts")
+                },
+                "cycles": trained[s][0],
+                "env_steps": trained[s][1],
             }
             for s in last
         },

@@ -30,7 +30,7 @@ from typing import Protocol
 
 import numpy as np
 
-from armrl.config import read_toml
+from armrl.config import read_toml, to_table
 from armrl.errors import ConfigError
 from armrl.model.data import resolve
 from armrl.train.presets import TrainConfig, config_from_table
@@ -208,11 +208,13 @@ def start_run(options: TrainOptions) -> tuple[Trainer, Path, float]:
             )
         out = Path(options.resume)
         config = read_config(out)
-        for name in ("cycles", "steps"):  # train on past the planned budget
+        # --cycles and --steps train on past the planned budget; --threads splits the lanes
+        # otherwise, with the same results: validated as the config.toml they are written to
+        table = to_table(config)
+        for name in ("cycles", "steps", "threads"):
             if getattr(options, name) is not None:
-                config = dataclasses.replace(config, **{name: getattr(options, name)})
-        if options.threads is not None:  # the split of the lanes: the same results
-            config = dataclasses.replace(config, threads=options.threads)
+                table[name] = getattr(options, name)
+        config = config_from_table(table)
         trainer, wall = resume_run(out, config)
         if trainer.cycle:
             print(f"armrl train: resuming {out} after cycle {trainer.cycle} of {config.cycles}")
@@ -280,7 +282,9 @@ class ProgressLine:
     ) -> None:
         self.trainer, self.started, self.every = trainer, started, every
         self.check, self.show_rate = check, show_rate
-        self.lanes = int(trainer.training().sum())  # that train in this cycle
+        training = trainer.training()  # the lanes that train in this cycle
+        self.lanes = int(training.sum())
+        self.cycle = int(trainer.lane_totals()[0][training].max(initial=0)) + 1
         self.total = trainer.config.trials * self.lanes
         self.steps = trainer.total_steps  # before this cycle
         self.calls = 0
@@ -300,7 +304,7 @@ class ProgressLine:
             steps = self.steps + self.calls * self.every * self.lanes
             rate = f"  {steps / max(now - self.started, 1e-9):9.0f} steps/s"
         sys.stderr.write(
-            f"\rcycle {self.trainer.cycle + 1}/{cfg.cycles}  trials {trials}/{self.total}  "
+            f"\rcycle {self.cycle}/{cfg.cycles}  trials {trials}/{self.total}  "
             f"successes {successes}{rate}"
         )
         sys.stderr.flush()
@@ -364,6 +368,10 @@ class LiveView(Protocol):
     def callback(self, then: Callable[[int, int], None] | None = None) -> Callable[[int, int], int]:
         """An ``on_step`` for ``run_cycle(on_step, every=1)`` that calls ``then`` first."""
 
+    def follow(self, training: np.ndarray) -> int | None:
+        """Before a cycle: switch to a lane of ``training`` if the one shown sits it out;
+        the new lane, or ``None``."""
+
     def close(self) -> None:
         """Stop the view."""
 
@@ -375,7 +383,8 @@ def run_session(
     wall: float,
     open_view: Callable[[Trainer], LiveView | None] | None = None,
 ) -> int:
-    """Train ``trainer`` to its config's cycles, as ``armrl train`` does; return the exit status.
+    """Train ``trainer`` to its config's budget (every seed to ``cycles`` cycles or, with
+    ``steps``, to that many env steps), as ``armrl train`` does; return the exit status.
 
     After every cycle the run's files are written (:func:`armrl.train.runs.save_cycle`) and a
     line of the cycle's figures (means over lanes) printed; at the end, ``summary.json``.
@@ -394,7 +403,7 @@ def run_session(
     Returns
     -------
     int
-        0 when every cycle is trained, 130 after SIGINT, 143 after SIGTERM.
+        0 when every seed has trained its budget, 130 after SIGINT, 143 after SIGTERM.
 
     Raises
     ------
@@ -416,9 +425,13 @@ def run_session(
         steps_before = trainer.total_steps
         while not trainer.finished:
             every = PROGRESS_STEPS if view is None else 1  # the live view says when it wants
+            lane = None if view is None else view.follow(trainer.training())
+            if lane is not None:
+                print(f"viewer: now lane {lane} (seed {trainer.seeds[lane]}), live", flush=True)
             on_step = ProgressLine(trainer, started, every, stops.check, show_rate=view is None)
             in_cycle = True
             rows = trainer.run_cycle(on_step if view is None else view.callback(on_step), every)
+            cycle = max(row["cycle"] for row in rows)
             save_cycle(out, trainer, wall + time.perf_counter() - started)
             in_cycle = False
             rate = (trainer.total_steps - steps_before) / (time.perf_counter() - started)
@@ -426,7 +439,7 @@ def run_session(
             ProgressLine.clear()
             lanes = f"  ({len(rows)} of {config.seeds} seeds)" if len(rows) < config.seeds else ""
             print(
-                f"cycle {trainer.cycle:4d}  successes {mean['successes']:8.1f}/{config.trials}  "
+                f"cycle {cycle:4d}  successes {mean['successes']:8.1f}/{config.trials}  "
                 f"steps/trial {mean['mean_steps']:6.2f}  collisions {mean['collisions']:7.1f}  "
                 f"limits {mean['joint_limits']:7.1f}  V(start) {mean['v_start']:+.3f}  "
                 f"{rate:9.0f} steps/s{lanes}",
@@ -452,11 +465,20 @@ def run_session(
         if view is not None:
             view.close()
     summary = write_summary(out, trainer, wall + time.perf_counter() - started)
-    if trainer.total_steps == steps_before:
-        budget = f" or its {config.steps} env steps a seed" if config.steps else ""
+    cycles, steps = trainer.lane_totals()
+    short = [int(s) for s, n in zip(trainer.seeds, steps, strict=True) if n < config.steps]
+    if short:  # a budget of steps that --cycles cut short
         print(
-            f"armrl train: {out} has done its {config.cycles} cycle(s){budget}: nothing left "
-            "to do (--resume with a larger --cycles or --steps trains on)"
+            f"armrl train: {len(short)} of {config.seeds} seed(s) ({', '.join(map(str, short))}) "
+            f"ended at --cycles {config.cycles} short of --steps {config.steps}"
+        )
+    if trainer.total_steps == steps_before:
+        budget = f"its {config.cycles} cycle(s)"
+        if config.steps and not short:
+            budget = f"its {config.steps} env steps a seed"
+        print(
+            f"armrl train: {out} has done {budget}: nothing left to do (--resume with a "
+            "larger --cycles or --steps trains on)"
         )
         return 0
     print(

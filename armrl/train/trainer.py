@@ -108,26 +108,29 @@ class Trainer:
         run after armrl is installed or edited (:data:`COMPILE_NOTICE`)."""
         return fused.supported(self.sim, self.agent) and not fused.compiled(self.agent.kind)
 
-    def lane_steps(self) -> np.ndarray:
-        """The env steps each lane has trained so far ``(B,)``, summed over its rows."""
+    def lane_totals(self) -> tuple[np.ndarray, np.ndarray]:
+        """The cycles and the env steps each lane has trained so far, ``(B,)`` each,
+        counted over its rows."""
         lane = {int(seed): k for k, seed in enumerate(self.seeds)}
+        cycles = np.zeros(len(self.seeds), dtype=np.int64)
         steps = np.zeros(len(self.seeds), dtype=np.int64)
         for row in self.rows:
+            cycles[lane[int(row["seed"])]] += 1
             steps[lane[int(row["seed"])]] += int(row["steps"])
-        return steps
+        return cycles, steps
 
     def training(self) -> np.ndarray:
-        """The lanes that train in the next cycle ``(B,)``: all of them, or with a budget
-        of env steps (``config.steps``) those that have not reached it."""
-        if not self.config.steps:
-            return np.ones(len(self.seeds), dtype=bool)
-        return self.lane_steps() < self.config.steps
+        """The lanes that train in the next cycle ``(B,)``: those that have trained fewer
+        than ``config.cycles`` cycles and, with a budget of env steps (``config.steps``),
+        fewer steps than it."""
+        cycles, steps = self.lane_totals()
+        lanes = cycles < self.config.cycles
+        return lanes & (steps < self.config.steps) if self.config.steps else lanes
 
     @property
     def finished(self) -> bool:
-        """Whether the run is over: ``config.cycles`` trained, or every lane has reached
-        the budget of env steps."""
-        return self.cycle >= self.config.cycles or not self.training().any()
+        """Whether the run is over: no lane trains in a next cycle (:meth:`training`)."""
+        return not self.training().any()
 
     def last_rows(self) -> list[dict]:
         """Each seed's last metric row, in seed order (a seed that stopped at its budget of
@@ -139,7 +142,8 @@ class Trainer:
         self, on_step: Callable[[int, int], None] | None = None, every: int = 1
     ) -> list[dict]:
         """Train the lanes of :meth:`training` for one cycle of ``config.trials`` trials;
-        return their metric rows.
+        return their metric rows.  A row's ``cycle`` is its seed's own count of cycles
+        (a seed that sat cycles out has no gap in it); :attr:`cycle` is the largest.
 
         ``on_step(trials, successes)`` is called after every ``every`` control steps (and
         after the cycle's last) with the totals over lanes so far in this cycle (for
@@ -153,7 +157,8 @@ class Trainer:
         active = self.training()
         lanes = np.flatnonzero(active)
         if not lanes.size:
-            raise ValueError("every lane has reached its budget of env steps: no cycle to run")
+            raise ValueError("every lane has trained its budget: no cycle to run")
+        done_cycles = self.lane_totals()[0]
         counts = np.zeros((cfg.seeds, 7))
         trials = np.zeros(cfg.seeds, dtype=np.int64)
         v_start = np.zeros(cfg.seeds)
@@ -161,7 +166,7 @@ class Trainer:
         v_start += agent.value(observe(sim, agent))
         run_lanes(sim, self.sampler, agent, active, trials, counts, cfg.trials, v_start,
                   on_step=on_step, every=every)  # fmt: skip
-        self.cycle += 1
+        self.cycle = max(self.cycle, int(done_cycles[lanes].max()) + 1)
         self.total_steps += int(counts[:, STEPS].sum())
         rows = []
         for lane in lanes:
@@ -171,7 +176,7 @@ class Trainer:
                 {
                     "experiment": cfg.experiment,
                     "seed": int(seed),
-                    "cycle": self.cycle,
+                    "cycle": int(done_cycles[lane]) + 1,
                     "trials": int(trials[lane]),
                     "successes": int(c[SUCCESSES]),
                     "collisions": int(c[COLLISIONS]),

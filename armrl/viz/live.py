@@ -238,6 +238,18 @@ class TrainingView:
             self._opened = now
         return 1
 
+    def follow(self, training: np.ndarray) -> int | None:
+        """Before a cycle: keep showing the lane if it trains in it (``training``, ``(B,)``
+        bool), else switch to the first lane that does and return it (``None``: no switch).
+        A lane that has trained its budget of env steps sits the later cycles out."""
+        if training[self.lane] or not training.any():
+            return None
+        self.lane = int(np.flatnonzero(training)[0])
+        self._row, self._end = self.sim.q[self.lane], self.sim.end_q[self.lane]
+        self._rec[:] = self._row
+        self._mode, self._prev = _IDLE, None
+        return self.lane
+
     def _record_from(self, s: int) -> None:
         self._mode, self._first, self._last, self._slow = _REC, s, s, False
         self._rec[s] = self._row
