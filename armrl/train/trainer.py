@@ -120,17 +120,21 @@ class Trainer:
         return cycles, steps
 
     def training(self) -> np.ndarray:
-        """The lanes that train in the next cycle ``(B,)``: those that have trained fewer
-        than ``config.cycles`` cycles and, with a budget of env steps (``config.steps``),
-        fewer steps than it."""
+        """The lanes that train in the next cycle ``(B,)``: every lane, or with a budget of
+        env steps (``config.steps``) those that have trained fewer steps than it, and
+        fewer than ``config.cycles`` cycles (each seed counts its own then)."""
+        if not self.config.steps:
+            return np.ones(len(self.seeds), dtype=bool)
         cycles, steps = self.lane_totals()
-        lanes = cycles < self.config.cycles
-        return lanes & (steps < self.config.steps) if self.config.steps else lanes
+        return (steps < self.config.steps) & (cycles < self.config.cycles)
 
     @property
     def finished(self) -> bool:
-        """Whether the run is over: no lane trains in a next cycle (:meth:`training`)."""
-        return not self.training().any()
+        """Whether the run is over: ``config.cycles`` trained or, with a budget of env
+        steps, no lane left to train (:meth:`training`)."""
+        if self.config.steps:
+            return not self.training().any()
+        return self.cycle >= self.config.cycles
 
     def last_rows(self) -> list[dict]:
         """Each seed's last metric row, in seed order (a seed that stopped at its budget of
