@@ -124,6 +124,10 @@ def test_sweeps_refuse_a_budget_of_steps(tmp_path):
         path.write_text('experiment = "q-pos"\n' + text)
         with pytest.raises(ConfigError, match=key):
             load_sweep(path)
+    (tmp_path / "base.toml").write_text("steps = 1000\n")  # from a config file: named
+    path.write_text('experiment = "q-pos"\nconfig = "base.toml"\n')
+    with pytest.raises(ConfigError, match="base.toml: steps: a sweep's budget is its cycles"):
+        load_sweep(path)
 
 
 def test_a_checkpoint_written_before_the_budget_existed_resumes(tmp_path):

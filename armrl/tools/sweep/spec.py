@@ -265,7 +265,8 @@ def parse_sweep(table: dict, path: Path | str = "sweep.toml") -> Sweep:
         raise ConfigError(f"config: {file}: {exc}" if file else f"config.{exc}") from None
     seeds = _seeds(table.get("seeds", base_config.seeds), base_config.seed)
     if base_config.steps:
-        raise ConfigError("config.steps: a sweep's budget is its cycles; leave steps at 0")
+        where = f"config: {file}: steps" if file else "config.steps"
+        raise ConfigError(f"{where}: a sweep's budget is its cycles; leave steps at 0")
 
     grid = table.get("grid", {})
     if not isinstance(grid, dict):
