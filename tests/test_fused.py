@@ -149,14 +149,15 @@ def test_on_step_answers_set_the_next_call(paper_scene, monkeypatch):
 @pytest.mark.parametrize("every", [1, 7])
 @pytest.mark.parametrize("name", ["ahc-tor", "q-pos"])
 def test_on_step_sees_the_state_the_python_loop_shows(paper_scene, monkeypatch, name, every):
-    """What a live view reads at each call: the angles, the trial's step and the state
-    the last trial ended in (one lane: the Python loop keeps stepping finished lanes),
-    with calls every step (lockstep) and every 7 (lane-major between calls)."""
+    """What a live view reads at each call: every lane's angles, trial step and the state
+    its last trial ended in (three lanes, which end their trials at different steps: both
+    loops leave a finished lane where it stopped), with calls every step (lockstep) and
+    every 7 (lane-major between calls)."""
 
     def run() -> list[tuple]:
-        trainer = Trainer(preset(name, trials=20, seeds=1, seed=5), paper_scene)
+        trainer = Trainer(preset(name, trials=20, seeds=3, seed=5), paper_scene)
         sim, seen = trainer.sim, []
-        on_step = lambda *_: seen.append((*sim.q[0], sim.steps[0], *sim.end_q[0]))  # noqa: E731
+        on_step = lambda *_: seen.append((*sim.q.ravel(), *sim.steps, *sim.end_q.ravel()))  # noqa: E731
         trainer.run_cycle(on_step, every)
         return seen
 
@@ -167,7 +168,7 @@ def test_on_step_sees_the_state_the_python_loop_shows(paper_scene, monkeypatch, 
     assert len(fused) > 20 // every
     np.testing.assert_array_equal(np.array(fused), np.array(reference))
     if every == 1:
-        ends = {row[3:] for row in fused}
+        ends = {row[9:11] for row in fused}  # lane 0's end_q
         assert len(ends) == 21  # zeros before the first trial ended, then one per trial
 
 

@@ -5,6 +5,7 @@ exactly."""
 from __future__ import annotations
 
 import json
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -147,3 +148,28 @@ def test_a_checkpoint_written_before_the_budget_existed_resumes(tmp_path):
     assert main(["train", "--resume", str(run), "--cycles", "2"]) == 0
     assert read_metrics(run) == read_metrics(whole)
     assert tomllib.loads((run / "config.toml").read_text())["steps"] == 0
+
+
+def test_each_seed_counts_its_own_cycles_when_they_differ(budget_run, tmp_path, capsys):
+    """Seeds that stopped at different cycles: --cycles caps each seed, with a raised
+    budget or with none (``--steps 0``), and the seeds it cut short are named."""
+    stopped = [len(rows) for rows in _per_seed(budget_run).values()]
+    assert len(set(stopped)) > 1
+    cap = max(stopped) + 1
+    for steps in ("100000", "0"):
+        run = tmp_path / f"steps{steps}"
+        shutil.copytree(budget_run, run)
+        capsys.readouterr()
+        assert main(["train", "--resume", str(run), "--steps", steps, "--cycles", str(cap)]) == 0
+        assert [len(rows) for rows in _per_seed(run).values()] == [cap] * 3
+        said = capsys.readouterr().out
+        assert ("3 of 3 seed(s) (0, 1, 2) ended at --cycles" in said) == (steps != "0")
+
+
+def test_threads_change_no_seed_that_sits_cycles_out(budget_run, tmp_path):
+    out = tmp_path / "threads"
+    assert main(["train", "q-pos", "--trials", "20", "--threads", "2", "--cycles", "50",
+                 "--seeds", "3", "--steps", str(STEPS), "--out", str(out)]) == 0  # fmt: skip
+    assert read_metrics(out) == read_metrics(budget_run)
+    with np.load(out / "agents.npz") as a, np.load(budget_run / "agents.npz") as b:
+        np.testing.assert_array_equal(a["weights"], b["weights"])

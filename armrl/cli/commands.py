@@ -166,9 +166,9 @@ def _baseline_out(text: str, force: bool) -> Path:
         raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
     parts = out / PARTS
     real = parts.is_dir() and not parts.is_symlink()
-    check_clearable(out, [*weight_files(out, temporary=True), *([parts] if real else [])])
+    check_clearable(out, [*weight_files(out, removable=True), *([parts] if real else [])])
     remove_parts(out)  # checks every part before it deletes any
-    clear_run(out, weight_files(out, temporary=True))
+    clear_run(out, weight_files(out, removable=True))
     return out
 
 

@@ -80,13 +80,13 @@ HYPERPARAMETERS = {"default": {name: {} for name in ALGORITHMS}, "zoo": ZOO}
 WEIGHTS = ("model-seed*.zip", "vecnormalize-seed*.pkl")
 
 
-def weight_files(run: Path, temporary: bool = False) -> list[Path]:
-    """The files of ``run``'s learned state (:data:`WEIGHTS`; with ``temporary``, also
-    those their atomic writes left: what ``--force`` deletes), plain files only, never a
-    link or a folder."""
-    patterns = (*WEIGHTS, *(f"{pattern}.tmp" for pattern in WEIGHTS if temporary))
-    found = {p for pattern in patterns for p in Path(run).glob(pattern)}
-    return sorted(p for p in found if p.is_file() and not p.is_symlink())
+def weight_files(run: Path, removable: bool = False) -> list[Path]:
+    """The files of ``run``'s learned state (:data:`WEIGHTS`), or with ``removable`` what
+    ``--force`` deletes of it: those and the temporary files their atomic writes left,
+    plain files only (never a link, which is refused, nor a folder)."""
+    patterns = (*WEIGHTS, *(f"{pattern}.tmp" for pattern in WEIGHTS if removable))
+    found = sorted({p for pattern in patterns for p in Path(run).glob(pattern)})
+    return [p for p in found if p.is_file() and not (removable and p.is_symlink())]
 
 
 @dataclasses.dataclass(frozen=True)

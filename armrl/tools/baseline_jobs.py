@@ -196,12 +196,12 @@ def remove_parts(out: Path) -> None:
     parts = part_dirs(out)
     others = [p.name for p in folder.iterdir() if p not in parts]
     for part in parts:  # everything checked before anything is deleted
-        weights = weight_files(part, temporary=True)
+        weights = weight_files(part, removable=True)
         others += [f"{part.name}/{name}" for name in foreign_entries(part, weights)]
     if others:
         raise ConfigError(f"--force: {folder} holds {', '.join(sorted(others))}, not only parts")
     for part in parts:
-        clear_run(part, weight_files(part, temporary=True))
+        clear_run(part, weight_files(part, removable=True))
         part.rmdir()
     folder.rmdir()
 

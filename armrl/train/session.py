@@ -431,7 +431,12 @@ def run_session(
             on_step = ProgressLine(trainer, started, every, stops.check, show_rate=view is None)
             in_cycle = True
             rows = trainer.run_cycle(on_step if view is None else view.callback(on_step), every)
-            cycle = max(row["cycle"] for row in rows)
+            numbers = sorted({row["cycle"] for row in rows})  # seeds count their own cycles
+            cycle = (
+                f"cycle {numbers[0]:4d}"
+                if len(numbers) == 1
+                else f"cycles {numbers[0]}-{numbers[-1]}"
+            )
             save_cycle(out, trainer, wall + time.perf_counter() - started)
             in_cycle = False
             rate = (trainer.total_steps - steps_before) / (time.perf_counter() - started)
@@ -439,7 +444,7 @@ def run_session(
             ProgressLine.clear()
             lanes = f"  ({len(rows)} of {config.seeds} seeds)" if len(rows) < config.seeds else ""
             print(
-                f"cycle {cycle:4d}  successes {mean['successes']:8.1f}/{config.trials}  "
+                f"{cycle}  successes {mean['successes']:8.1f}/{config.trials}  "
                 f"steps/trial {mean['mean_steps']:6.2f}  collisions {mean['collisions']:7.1f}  "
                 f"limits {mean['joint_limits']:7.1f}  V(start) {mean['v_start']:+.3f}  "
                 f"{rate:9.0f} steps/s{lanes}",
@@ -448,7 +453,7 @@ def run_session(
             stops.check()  # a signal that came after the cycle's last step: the cycle is kept
     except KeyboardInterrupt as exc:
         name = "SIGTERM" if isinstance(exc, Terminated) else "SIGINT"
-        when = f"during cycle {trainer.cycle + 1}" if in_cycle else f"after cycle {trainer.cycle}"
+        when = f"during cycle {on_step.cycle}" if in_cycle else f"after cycle {trainer.cycle}"
         kept = (
             f"the checkpoint after cycle {trainer.cycle} is kept"
             if trainer.cycle
@@ -473,12 +478,12 @@ def run_session(
             f"ended at --cycles {config.cycles} short of --steps {config.steps}"
         )
     if trainer.total_steps == steps_before:
-        budget = f"its {config.cycles} cycle(s)"
+        budget, option = f"its {config.cycles} cycle(s)", "--cycles"
         if config.steps and not short:
-            budget = f"its {config.steps} env steps a seed"
+            budget, option = f"its {config.steps} env steps a seed", "--steps"
         print(
             f"armrl train: {out} has done {budget}: nothing left to do (--resume with a "
-            "larger --cycles or --steps trains on)"
+            f"larger {option} trains on)"
         )
         return 0
     print(

@@ -120,21 +120,24 @@ class Trainer:
         return cycles, steps
 
     def training(self) -> np.ndarray:
-        """The lanes that train in the next cycle ``(B,)``: every lane, or with a budget of
-        env steps (``config.steps``) those that have trained fewer steps than it, and
-        fewer than ``config.cycles`` cycles (each seed counts its own then)."""
-        if not self.config.steps:
-            return np.ones(len(self.seeds), dtype=bool)
+        """The lanes that train in the next cycle ``(B,)``.
+
+        Every lane while all have trained the same cycles and there is no budget of env
+        steps (``config.steps``), as a caller that runs cycles of its own expects, past
+        ``config.cycles`` too.  Otherwise each seed counts its own: the lanes that have
+        trained fewer than ``config.cycles`` cycles and, with the budget, fewer steps.
+        """
         cycles, steps = self.lane_totals()
-        return (steps < self.config.steps) & (cycles < self.config.cycles)
+        if not self.config.steps and (cycles == cycles[0]).all():
+            return np.ones(len(self.seeds), dtype=bool)
+        lanes = cycles < self.config.cycles
+        return lanes & (steps < self.config.steps) if self.config.steps else lanes
 
     @property
     def finished(self) -> bool:
-        """Whether the run is over: ``config.cycles`` trained or, with a budget of env
-        steps, no lane left to train (:meth:`training`)."""
-        if self.config.steps:
-            return not self.training().any()
-        return self.cycle >= self.config.cycles
+        """Whether the run is over: every lane has trained ``config.cycles`` cycles or,
+        with a budget of env steps, reached it (:meth:`training`)."""
+        return not (self.training() & (self.lane_totals()[0] < self.config.cycles)).any()
 
     def last_rows(self) -> list[dict]:
         """Each seed's last metric row, in seed order (a seed that stopped at its budget of

@@ -242,7 +242,7 @@ class TrainingView:
         """Before a cycle: keep showing the lane if it trains in it (``training``, ``(B,)``
         bool), else switch to the first lane that does and return it (``None``: no switch).
         A lane that has trained its budget of env steps sits the later cycles out."""
-        if training[self.lane] or not training.any():
+        if not self.enabled or training[self.lane] or not training.any():
             return None
         self.lane = int(np.flatnonzero(training)[0])
         self._row, self._end = self.sim.q[self.lane], self.sim.end_q[self.lane]
