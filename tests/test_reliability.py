@@ -232,6 +232,7 @@ def test_non_finite_weights_stop_training_and_keep_the_last_good_checkpoint(
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert "non-finite weights after cycle 2" in err and "seeds [1]" in err
+    assert "The checkpoint written before this cycle" in err
     with np.load(run / NAME) as data:
         assert int(data["cycle"]) == 1
         assert np.isfinite(data["agent/weights"]).all()

@@ -232,5 +232,5 @@ def check_finite(trainer: Trainer, run: Path) -> None:
         lanes = [int(s) for s in trainer.seeds[bad]]
         raise TrainingError(
             f"non-finite weights after cycle {trainer.cycle} (seeds {lanes}); training stopped. "
-            f"The checkpoint after cycle {trainer.cycle - 1} in {run} is intact."
+            f"The checkpoint written before this cycle in {run} is intact."
         )
