@@ -166,9 +166,10 @@ def _baseline_out(text: str, force: bool) -> Path:
         raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
     parts = out / PARTS
     real = parts.is_dir() and not parts.is_symlink()
-    check_clearable(out, [*weight_files(out, removable=True), *([parts] if real else [])])
+    weights = weight_files(out, removable=True)
+    check_clearable(out, [*weights, *([parts] if real else [])])
     remove_parts(out)  # checks every part before it deletes any
-    clear_run(out, weight_files(out, removable=True))
+    clear_run(out, weights)
     return out
 
 

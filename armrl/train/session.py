@@ -282,9 +282,10 @@ class ProgressLine:
     ) -> None:
         self.trainer, self.started, self.every = trainer, started, every
         self.check, self.show_rate = check, show_rate
-        training = trainer.training()  # the lanes that train in this cycle
+        totals = trainer.lane_totals()
+        training = trainer.training(totals)  # the lanes that train in this cycle
         self.lanes = int(training.sum())
-        self.cycle = int(trainer.lane_totals()[0][training].max(initial=0)) + 1
+        self.cycle = int(totals[0][training].max(initial=0)) + 1
         self.total = trainer.config.trials * self.lanes
         self.steps = trainer.total_steps  # before this cycle
         self.calls = 0

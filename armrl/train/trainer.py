@@ -119,15 +119,16 @@ class Trainer:
             steps[lane[int(row["seed"])]] += int(row["steps"])
         return cycles, steps
 
-    def training(self) -> np.ndarray:
-        """The lanes that train in the next cycle ``(B,)``.
+    def training(self, totals: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """The lanes that train in the next cycle ``(B,)``, from ``totals`` (the caller's
+        :meth:`lane_totals`, else counted now).
 
         Every lane while all have trained the same cycles and there is no budget of env
         steps (``config.steps``), as a caller that runs cycles of its own expects, past
         ``config.cycles`` too.  Otherwise each seed counts its own: the lanes that have
         trained fewer than ``config.cycles`` cycles and, with the budget, fewer steps.
         """
-        cycles, steps = self.lane_totals()
+        cycles, steps = self.lane_totals() if totals is None else totals
         if not self.config.steps and (cycles == cycles[0]).all():
             return np.ones(len(self.seeds), dtype=bool)
         lanes = cycles < self.config.cycles
@@ -137,7 +138,8 @@ class Trainer:
     def finished(self) -> bool:
         """Whether the run is over: every lane has trained ``config.cycles`` cycles or,
         with a budget of env steps, reached it (:meth:`training`)."""
-        return not (self.training() & (self.lane_totals()[0] < self.config.cycles)).any()
+        totals = self.lane_totals()
+        return not (self.training(totals) & (totals[0] < self.config.cycles)).any()
 
     def last_rows(self) -> list[dict]:
         """Each seed's last metric row, in seed order (a seed that stopped at its budget of
@@ -161,11 +163,12 @@ class Trainer:
         (:mod:`armrl.train.fused`).
         """
         cfg, sim, agent = self.config, self.sim, self.agent
-        active = self.training()
+        totals = self.lane_totals()
+        active = self.training(totals)
         lanes = np.flatnonzero(active)
         if not lanes.size:
             raise ValueError("every lane has trained its budget: no cycle to run")
-        done_cycles = self.lane_totals()[0]
+        done_cycles = totals[0]
         counts = np.zeros((cfg.seeds, 7))
         trials = np.zeros(cfg.seeds, dtype=np.int64)
         v_start = np.zeros(cfg.seeds)
