@@ -48,6 +48,7 @@ from armrl.train.presets import EXPERIMENTS, TrainConfig, preset
 from armrl.train.runs import (
     foreign_entries,
     load_agents,
+    plain_file,
     read_config,
     read_metrics,
     write_agents,
@@ -96,10 +97,6 @@ OUTPUTS = (
 OWN_FILES = frozenset({*OUTPUTS, *(f"{name}.tmp" for name in OUTPUTS)})
 
 
-def _plain_file(p: Path) -> bool:  # never follow a link out of the folder
-    return p.is_file() and not p.is_symlink()
-
-
 def _foreign_runs(runs: Path) -> list[str]:
     """The entries of a reproduction's ``runs/`` that are not armrl's run directories."""
     foreign = []
@@ -123,7 +120,7 @@ def _foreign(out: Path, files: frozenset[str], folders: dict) -> list[str]:
     for p in out.iterdir():
         if p.name in folders and p.is_dir() and not p.is_symlink():
             foreign += [f"{p.name}/{name}" for name in folders[p.name](p)]
-        elif not (p.name in files and _plain_file(p)):
+        elif not (p.name in files and plain_file(p)):
             foreign.append(p.name)
     return foreign
 
@@ -188,7 +185,7 @@ def finished_run(run: Path, config: TrainConfig, rule: Budget) -> tuple | None:
     its cycles) under ``rule`` (as many cycles as the rule ran, by its own metrics), with
     its agents, metrics and summary written; else None."""
     names = ("config.toml", "metrics.csv", "agents.npz", "summary.json")
-    if not all(_plain_file(run / name) for name in names):
+    if not all(plain_file(run / name) for name in names):
         return None
     try:
         stored = read_config(run)

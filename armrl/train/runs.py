@@ -300,6 +300,12 @@ def save_cycle(out: Path, trainer: Trainer, wall: float) -> None:
     write_agents(out, trainer)
 
 
+def plain_file(p: Path) -> bool:
+    """Whether ``p`` is a file and not a link (``--force`` never follows one out of the
+    folder it clears)."""
+    return p.is_file() and not p.is_symlink()
+
+
 def foreign_entries(folder: Path, allowed: Iterable[Path] = ()) -> list[str]:
     """The names of the entries of ``folder`` that are neither armrl's run files (plain
     files, never links, named in :data:`RUN_FILE_NAMES`) nor among ``allowed``: what
@@ -308,8 +314,7 @@ def foreign_entries(folder: Path, allowed: Iterable[Path] = ()) -> list[str]:
     return sorted(
         p.name
         for p in folder.iterdir()
-        if p not in allowed
-        and not (p.name in RUN_FILE_NAMES and p.is_file() and not p.is_symlink())
+        if p not in allowed and not (p.name in RUN_FILE_NAMES and plain_file(p))
     )
 
 
