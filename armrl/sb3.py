@@ -30,7 +30,9 @@ from armrl.model.scene import Scene
 try:
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 except ImportError as exc:  # pragma: no cover - the optional extra is missing
-    raise ImportError('armrl.sb3 needs Stable-Baselines3: pip install "armrl[sb3]"') from exc
+    raise ImportError(
+        'armrl.sb3 needs Stable-Baselines3 and torch: pip install "armrl[sb3]"'
+    ) from exc
 
 _INFO_KEYS = ("event", "hit", "end_effector", "steps")
 

@@ -263,7 +263,9 @@ def test_without_sb3_the_commands_say_how_to_install_it(tmp_path, monkeypatch, c
     run = tmp_path / "run"
     run.mkdir()
     (run / "config.toml").write_text('algorithm = "sac"\n')
-    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails
+    for name in [name for name in sys.modules if name.startswith("stable_baselines3")]:
+        monkeypatch.setitem(sys.modules, name, None)  # every import of SB3 fails
+    monkeypatch.delitem(sys.modules, "armrl.sb3")  # so armrl.sb3 is imported afresh
     assert main(["baseline", "sac", "--out", str(tmp_path / "new")]) == 2
     assert 'pip install "armrl[sb3]"' in capsys.readouterr().err
     assert not (tmp_path / "new").exists()

@@ -156,7 +156,7 @@ def _baseline_out(text: str, force: bool) -> Path:
         (nothing is deleted then).
     """
     from armrl.tools.baseline import weight_files
-    from armrl.tools.baseline_jobs import PARTS, remove_parts
+    from armrl.tools.baseline_jobs import parts_folder, remove_parts
     from armrl.train.runs import check_clearable, clear_run
 
     out = check_output(text, "--out", folder=True)
@@ -164,10 +164,9 @@ def _baseline_out(text: str, force: bool) -> Path:
         return out
     if not force:
         raise ConfigError(f"--out {out}: holds a run; add --force to replace it")
-    parts = out / PARTS
-    real = parts.is_dir() and not parts.is_symlink()
+    parts = parts_folder(out)
     weights = weight_files(out, removable=True)
-    check_clearable(out, [*weights, *([parts] if real else [])])
+    check_clearable(out, [*weights, *([parts] if parts else [])])
     remove_parts(out)  # checks every part before it deletes any
     clear_run(out, weights)
     return out

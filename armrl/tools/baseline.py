@@ -167,11 +167,11 @@ def import_sb3():
         Saying how to install it, if it is missing.
     """
     try:
-        import stable_baselines3
-    except ImportError:
-        raise ConfigError(
-            'SB3 baselines need Stable-Baselines3 and torch: pip install "armrl[sb3]"'
-        ) from None
+        import armrl.sb3  # noqa: F401 - its ImportError says how to install the extra
+    except ImportError as exc:
+        raise ConfigError(f"SB3 baselines: {exc}") from None
+    import stable_baselines3  # armrl.sb3 imported it
+
     return stable_baselines3
 
 

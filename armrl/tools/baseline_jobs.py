@@ -171,6 +171,13 @@ def _train_part(task: tuple[str, dict]) -> str:
     return part
 
 
+def parts_folder(out: Path) -> Path | None:
+    """``OUT/parts``, where a run of :func:`train_jobs` keeps its parts, if it is a real
+    folder (``None`` if it is absent or a link)."""
+    folder = Path(out) / PARTS
+    return folder if folder.is_dir() and not folder.is_symlink() else None
+
+
 def part_dirs(out: Path) -> list[Path]:
     """The part directories a run of :func:`train_jobs` has left in ``out`` (none once
     every part has been merged; never a link)."""
@@ -190,8 +197,8 @@ def remove_parts(out: Path) -> None:
     """
     from armrl.train.runs import clear_run, foreign_entries
 
-    folder = Path(out) / PARTS
-    if not folder.is_dir() or folder.is_symlink():
+    folder = parts_folder(out)
+    if folder is None:
         return
     parts = part_dirs(out)
     others = [p.name for p in folder.iterdir() if p not in parts]
