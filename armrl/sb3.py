@@ -55,6 +55,9 @@ class ArmVecEnv(VecEnv):
         As :class:`~armrl.envs.ArmEnv`'s.
     threads
         Threads the lanes are split over (0: every core).
+    render_mode
+        ``None`` or ``"rgb_array"``: :meth:`get_images` gives every lane's frame, which
+        SB3's ``render`` tiles into one picture (and ``VecVideoRecorder`` records).
     """
 
     def __init__(
@@ -64,11 +67,10 @@ class ArmVecEnv(VecEnv):
         control: str = "torque",
         max_torque: float | None = None,
         threads: int = 0,
+        render_mode: str | None = None,
     ) -> None:
-        self.env = ArmVectorEnv(
-            num_envs, scene, control, max_torque, AutoresetMode.SAME_STEP, threads=threads
-        )
-        self.render_mode = None
+        self.env = ArmVectorEnv(num_envs, scene, control, max_torque, AutoresetMode.SAME_STEP,
+                                render_mode, threads)  # fmt: skip
         super().__init__(num_envs, self.env.single_observation_space, self.env.single_action_space)
         self._actions: np.ndarray | None = None
 
@@ -108,6 +110,12 @@ class ArmVecEnv(VecEnv):
     def close(self) -> None:
         """Close the vector environment."""
         self.env.close()
+
+    def get_images(self) -> list[np.ndarray | None]:
+        """Every lane's frame with ``render_mode="rgb_array"``; else a ``None`` a lane."""
+        if self.render_mode is None:
+            return [None] * self.num_envs
+        return list(self.env.render())
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
         """The attribute, once per lane asked for: the single-lane spaces for
@@ -173,7 +181,8 @@ def make_vec_env(
         (as ``stable_baselines3.common.env_util.make_vec_env`` wraps each env in
         ``Monitor``).
     env_kwargs
-        ``scene``, ``control``, ``max_torque`` and ``threads`` of :class:`ArmVecEnv`.
+        ``scene``, ``control``, ``max_torque``, ``threads`` and ``render_mode`` of
+        :class:`ArmVecEnv`.
     """
     env: VecEnv = ArmVecEnv(n_envs, **env_kwargs)
     if seed is not None:

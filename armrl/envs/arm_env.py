@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from armrl.envs.info import event_hit
+from armrl.envs.render import RENDER_MODES, FrameRenderer, check_render_mode, render_fps
 from armrl.envs.spaces import action_scale, action_space, observation_space, physical
 from armrl.model.scene import Scene, load_scene
 from armrl.sim import BatchSim, StartSampler, StepResult
@@ -76,10 +77,13 @@ class ArmEnv(gym.Env):
         :func:`~armrl.envs.spaces.action_scale`).  ``max_torque=float("inf")`` gives the
         URDF's whole effort range.
     render_mode
-        Only ``None`` is supported here; :mod:`armrl.viz` streams training to a browser.
+        ``None``, or ``"rgb_array"``: :meth:`render` returns a picture of the arm in its
+        scene (:class:`~armrl.envs.render.FrameRenderer`), as Gymnasium's ``RecordVideo``
+        wants; ``metadata["render_fps"]`` is one frame a control step (20 for the paper's
+        scene).  ``armrl train --view`` streams training to a browser.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 20.0}
 
     def __init__(
         self,
@@ -88,15 +92,16 @@ class ArmEnv(gym.Env):
         max_torque: float | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode {render_mode!r} is not supported")
+        check_render_mode(render_mode)
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
-        self.control = control
+        self.control, self.render_mode = control, render_mode
+        self.metadata = {**self.metadata, "render_fps": render_fps(self.scene)}
         self.sim = BatchSim(self.scene, batch=1, mode=control)
         self.action_scale = action_scale(self.scene, control, max_torque)
         self.observation_space = observation_space(self.scene)
         self.action_space = action_space(self.scene.arm.n_joints)
         self._starts: StartSampler | None = None
+        self._renderer: FrameRenderer | None = None
 
     def _obs(self) -> np.ndarray:
         obs = np.empty(2 * self.sim.n)
@@ -142,3 +147,16 @@ class ArmEnv(gym.Env):
                                    int(result.hit_obstacle[0]))  # fmt: skip
         tip = self.sim.tip()[0]
         return {"event": event, "hit": hit, "end_effector": tip, "steps": int(self.sim.steps[0])}
+
+    def render(self) -> np.ndarray | None:
+        """With ``render_mode="rgb_array"``, the arm as it is now: ``(480, 480, 3)``
+        ``uint8``.  Without a render mode, ``None`` and Gymnasium's warning."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() without a render mode: "
+                'gymnasium.make("armrl/TwoLinkReach-v0", render_mode="rgb_array")'
+            )
+            return None
+        if self._renderer is None:
+            self._renderer = FrameRenderer(self.scene)
+        return self._renderer.frame(self.sim.q[0], int(self.sim.steps[0]))

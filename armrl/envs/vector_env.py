@@ -5,12 +5,14 @@ from __future__ import annotations
 import os
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from armrl.envs.info import lane_info
+from armrl.envs.render import RENDER_MODES, FrameRenderer, check_render_mode, render_fps
 from armrl.envs.spaces import action_scale, action_space, observation_space, physical
 from armrl.model.scene import Scene, load_scene
 from armrl.sim import BatchSim, StartSampler, StepResult
@@ -62,12 +64,17 @@ class ArmVectorEnv(VectorEnv):
         ``AutoresetMode.NEXT_STEP`` (default) or ``AutoresetMode.SAME_STEP`` (or their
         values, ``"NextStep"`` and ``"SameStep"``).
     render_mode
-        Only None.
+        ``None``, or ``"rgb_array"``: :meth:`render` returns a picture of every lane, as
+        ``SyncVectorEnv`` of ``ArmEnv`` does (and Gymnasium's ``CartPoleVectorEnv``).
     threads
         Threads the lanes are split over (0: every core; :class:`~armrl.sim.BatchSim`).
     """
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {
+        "render_modes": RENDER_MODES,
+        "render_fps": 20.0,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
 
     def __init__(
         self,
@@ -79,13 +86,13 @@ class ArmVectorEnv(VectorEnv):
         render_mode: str | None = None,
         threads: int = 0,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode {render_mode!r} is not supported")
+        check_render_mode(render_mode)
         mode = AutoresetMode(autoreset_mode)
         if mode not in MODES:
             raise ValueError(f"autoreset_mode must be one of {[m.value for m in MODES]}")
-        self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self.metadata = {**self.metadata, "autoreset_mode": mode,
+                         "render_fps": render_fps(self.scene)}  # fmt: skip
         self.num_envs, self.control, self.render_mode = num_envs, control, render_mode
         self.sim = BatchSim(self.scene, batch=num_envs, mode=control, threads=threads)
         self.action_scale = action_scale(self.scene, control, max_torque)
@@ -97,6 +104,7 @@ class ArmVectorEnv(VectorEnv):
         self._high = self.single_observation_space.high
         self._done = np.zeros(num_envs, dtype=bool)
         self._starts: StartSampler | None = None
+        self._renderer: FrameRenderer | None = None
 
     def _obs(self) -> np.ndarray:
         # a lane stopped at a limit or in contact lies a hair outside its bounds
@@ -192,6 +200,23 @@ class ArmVectorEnv(VectorEnv):
             info["end_effector"][~mask] = 0.0
             info["steps"][~mask] = 0
         return {**info, **{f"_{key}": mask for key in info}}
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """With ``render_mode="rgb_array"``, every lane's arm as it is now: ``B`` frames
+        ``(480, 480, 3)`` ``uint8`` (about 2 ms each).  Without a render mode, ``None``
+        and Gymnasium's warning."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() without a render mode: gymnasium.make_vec("
+                '"armrl/TwoLinkReach-v0", num_envs=N, render_mode="rgb_array")'
+            )
+            return None
+        if self._renderer is None:
+            self._renderer = FrameRenderer(self.scene)
+        steps = self.sim.steps
+        return tuple(
+            self._renderer.frame(q, int(k)) for q, k in zip(self.sim.q, steps, strict=True)
+        )
 
     def close(self, **kwargs: Any) -> None:
         """Nothing to release: the lanes live in this process."""

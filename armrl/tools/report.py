@@ -17,9 +17,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Circle, Patch, Polygon  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from armrl.envs.render import OBSTACLE, draw_scene  # noqa: E402
 from armrl.model.plane import world_axes  # noqa: E402
 from armrl.model.scene import Scene  # noqa: E402
 from armrl.sim import GOAL, BatchSim, StartSampler, StepResult, sample_starts  # noqa: E402
@@ -32,7 +33,6 @@ PAPER_TABLE2 = {  # final successes per 5000 trials, final average steps per tri
     "q-tor": (4416, 15.41),
 }
 PAPER_TRIALS = 5000  # trials per cycle of the paper's training (and of its Table 2)
-OBSTACLE = "0.35"  # grey of the obstacles in Figure 2
 PAPER_MEMORY_K = {"ahc-pos": 672, "ahc-tor": 668, "q-pos": 2048, "q-tor": 2044}
 COLOURS = {"ahc-pos": "tab:blue", "ahc-tor": "tab:red", "q-pos": "tab:green", "q-tor": "tab:orange"}
 TABLE2_COLUMNS = (
@@ -286,26 +286,6 @@ def rollouts(
     step_loop(sim, sampler, agent, active, trials, np.zeros((lanes, 7)), 1, greedy=True,
               on_transition=record)  # fmt: skip
     return [np.array(p) for p in paths], events
-
-
-def draw_scene(ax, scene: Scene) -> None:
-    """Obstacles, the destination and the arm's reach on a matplotlib axis (metres)."""
-    for o in scene.obstacles:
-        if o.kind == "circle":
-            ax.add_patch(Circle(o.center, o.radius, color=OBSTACLE))
-        else:
-            c, s = np.cos(o.angle), np.sin(o.angle)
-            w, h = np.asarray(o.size) / 2
-            corners = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) @ np.array([[c, s], [-s, c]])
-            ax.add_patch(Polygon(corners + np.asarray(o.center), color=OBSTACLE))
-    ax.add_patch(Circle(scene.goal, scene.config.goal.tolerance, color="gold", zorder=5))
-    _, outer = scene.arm.reach()
-    base = scene.arm.base_xy
-    ax.add_patch(Circle(base, outer, fill=False, ls=":", color="0.6"))
-    ax.set_xlim(base[0] - outer * 1.1, base[0] + outer * 1.1)
-    ax.set_ylim(base[1] - outer * 1.1, base[1] + outer * 1.1)
-    ax.set_aspect("equal")
-    ax.set(xlabel="x (m)", ylabel="y (m)")
 
 
 def fig2_legend(scene: Scene) -> list:
