@@ -23,6 +23,7 @@ from armrl.sb3 import make_vec_env  # noqa: E402
 from armrl.tools.baseline import (  # noqa: E402
     BaselineConfig,
     Tally,
+    baseline_trials,
     evaluate_baseline,
     finished_seeds,
     is_baseline,
@@ -213,6 +214,19 @@ def test_sac_runs_and_evaluate_gives_model_k_seed_ks_starts(tmp_path, capsys):
         assert counts + [result["timeouts"][k], result["blowups"][k]] == list(ends.values())
         assert result["steps"][k] == steps
     assert len(lengths) > 1  # the trials differ, so the starts are told apart
+    # armrl view replays model 0's greedy trials: the same starts, steps and events
+    seed, recorded = baseline_trials(out, trials, seed=7)
+    assert seed == 0 and len(recorded) == trials
+    starts = evaluation_starts(scene, trials, seed=7, lane=0)
+    for (path, _), start in zip(recorded, starts, strict=True):
+        np.testing.assert_array_equal(path[0], start)
+    assert sum(len(path) - 1 for path, _ in recorded) == result["steps"][0]
+    assert sum(event == "goal" for _, event in recorded) == result["successes"][0]
+    html = tmp_path / "replay.html"
+    capsys.readouterr()
+    assert main(["view", str(out), "--trials", "3", "--seed", "7", "--html", str(html)]) == 0
+    assert "sac-pos: the SB3 model of seed 0, greedy, 3 trial(s)" in capsys.readouterr().out
+    assert "MeshCat" in html.read_text()
     # exploring (not greedy), the policy's draws are seeded: the same twice, and not greedy
     first, again = (evaluate_baseline(out, trials, greedy=False, seed=7) for _ in range(2))
     for key in first:

@@ -35,18 +35,29 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    """``armrl view``: replay lane 0's greedy policy in the browser or as a static page."""
+    """``armrl view``: replay lane 0's greedy policy (a baseline run's first seed's) in the
+    browser or as a static page."""
+    from armrl.tools.baseline import baseline_trials, is_baseline, read_baseline, scene_of
     from armrl.train.runs import load_run
     from armrl.viz import Viewer, ViewerError, record_trials
+    from armrl.viz.record import Trial
 
     if args.html:
         check_output(args.html, "--html")
-    config, scene, agent = load_run(Path(args.run))
-    trials = record_trials(scene, agent, config.control, args.trials, seed=args.seed)
+    run = Path(args.run)
+    if is_baseline(run):
+        config = read_baseline(run)
+        seed, recorded = baseline_trials(run, args.trials, seed=args.seed)
+        trials = [Trial(q, event) for q, event in recorded]
+        scene, whose = scene_of(config), f"the SB3 model of seed {seed}"
+    else:
+        config, scene, agent = load_run(run)
+        trials = record_trials(scene, agent, config.control, args.trials, seed=args.seed)
+        whose = "lane 0"
     events = {}
     for trial in trials:
         events[trial.event] = events.get(trial.event, 0) + 1
-    print(f"{config.experiment}: lane 0, greedy, {len(trials)} trial(s): {events}")
+    print(f"{config.experiment}: {whose}, greedy, {len(trials)} trial(s): {events}")
     try:
         with Viewer(scene, host=args.host, port=args.port) as viewer:
             viewer.animate(trials)

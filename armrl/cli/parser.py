@@ -172,7 +172,7 @@ def _reproduce(sub) -> None:
 
 def _saved_runs(sub) -> None:
     p = _parser(sub, "view", "replay a saved run's greedy policy in the browser")
-    p.add_argument("run", help="a run directory of armrl train")
+    p.add_argument("run", help="a run directory of armrl train or armrl baseline")
     p.add_argument("--trials", type=POSITIVE, default=5, metavar="K", help="trials to replay")
     p.add_argument("--seed", type=SEED, default=0, help="seed of the random starts")
     p.add_argument(

@@ -42,6 +42,7 @@ import inspect
 import json
 import time
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -214,7 +215,7 @@ def sb3_kwargs(config: BaselineConfig) -> dict[str, Any]:
     if std is not None:
         from stable_baselines3.common.noise import NormalActionNoise
 
-        n = _scene(config).arm.n_joints
+        n = scene_of(config).arm.n_joints
         kwargs["action_noise"] = NormalActionNoise(np.zeros(n), np.full(n, std))
     return kwargs
 
@@ -236,7 +237,8 @@ def vec_env(config: BaselineConfig, lanes: int, seed: int, kwargs: dict[str, Any
     return VecNormalize(env, gamma=gamma)
 
 
-def _scene(config: BaselineConfig):
+def scene_of(config: BaselineConfig):
+    """The scene a baseline run of ``config`` trains on (its ``scene``, else the paper's)."""
     from armrl.model.scene import load_scene
 
     return load_scene(config.scene or None)
@@ -350,7 +352,7 @@ def resolved(config: BaselineConfig) -> BaselineConfig:
         return config
     from armrl.envs.spaces import action_scale
 
-    torque = float(action_scale(_scene(config), "torque").max())
+    torque = float(action_scale(scene_of(config), "torque").max())
     return dataclasses.replace(config, max_torque=torque)
 
 
@@ -447,6 +449,47 @@ def evaluate_baseline(
     reproducible too.  A ``normalize`` run's model sees its observations normalised by the
     statistics saved with it (``vecnormalize-seed<K>.pkl``), frozen.
     """
+    seeds = _models(run)
+    keys = ("successes", "collisions", "joint_limits", "timeouts", "blowups", "steps")
+    result = {key: np.zeros(len(seeds)) for key in keys}
+    names = dict(zip(EVENT_NAMES[1:], ("successes", "collisions", "joint_limits",
+                                       "timeouts", "blowups"), strict=True))  # fmt: skip
+    for i, model_seed in enumerate(seeds):
+        for info, _ in _trials(run, model_seed, trials, greedy, seed):
+            result[names[info["event"]]][i] += 1
+            result["steps"][i] += info["steps"]
+    result["mean_steps"] = result["steps"] / trials
+    return result
+
+
+def baseline_trials(
+    run: Path, trials: int, seed: int = 0
+) -> tuple[int, list[tuple[np.ndarray, str]]]:
+    """The greedy trials of a baseline run's first finished seed, recorded for a replay
+    (``armrl view``): that seed and, per trial, its joint angles ``(T + 1, n)`` from the
+    start and its event.  The trials are those of :func:`evaluate_baseline` with
+    ``seed`` (the starts of a CMAC run's lane 0 in ``armrl view --seed``)."""
+    model_seed = _models(run)[0]
+    recorded = _trials(run, model_seed, trials, True, seed, record=True)
+    return model_seed, [(np.array(path), info["event"]) for info, path in recorded]
+
+
+def _models(run: Path) -> list[int]:
+    """:func:`finished_seeds`, once SB3 imports (:func:`import_sb3`); or the error that
+    there is none."""
+    import_sb3()
+    seeds = finished_seeds(run)
+    if not seeds:
+        raise ConfigError(f"{run}: no seed finished training (no summary.json)")
+    return seeds
+
+
+def _trials(
+    run: Path, model_seed: int, trials: int, greedy: bool, seed: int, record: bool = False
+) -> Iterator[tuple[dict, list[np.ndarray] | None]]:
+    """Model ``model_seed``'s trials, one by one: each one's last info and, with
+    ``record``, its joint angles from the start (else ``None``); as
+    :func:`evaluate_baseline` describes them."""
     sb3 = import_sb3()
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecNormalize
@@ -454,40 +497,31 @@ def evaluate_baseline(
     from armrl.envs import ArmEnv
 
     config = read_baseline(run)
-    seeds = finished_seeds(run)
-    if not seeds:
-        raise ConfigError(f"{run}: no seed finished training (no summary.json)")
-    cls = getattr(sb3, config.algorithm.upper())
-    keys = ("successes", "collisions", "joint_limits", "timeouts", "blowups", "steps")
-    result = {key: np.zeros(len(seeds)) for key in keys}
-    names = dict(zip(EVENT_NAMES[1:], ("successes", "collisions", "joint_limits",
-                                       "timeouts", "blowups"), strict=True))  # fmt: skip
-    for i, model_seed in enumerate(seeds):
-        k = model_seed - config.seed
-        path = Path(run) / f"model-seed{model_seed}.zip"
-        if not path.is_file():
-            raise ConfigError(f"{path}: no saved model (the docs' runs are committed without)")
-        model = cls.load(path, device="cpu")
-        observe = None
-        if config.normalize:
-            stats = Path(run) / f"vecnormalize-seed{model_seed}.pkl"
-            if not stats.is_file():
-                raise ConfigError(f"{stats}: no saved VecNormalize statistics for {path.name}")
-            observe = VecNormalize.load(str(stats), vec_env(dataclasses.replace(
-                config, normalize=False), 1, seed, {}))  # fmt: skip
-            observe.training = False
-        env = ArmEnv(config.scene or None, config.control, config.max_torque)
-        env.np_random = evaluation_rng(seed, k)
-        set_random_seed(seed + k)
-        for _ in range(trials):
-            obs, _ = env.reset()
-            ended = False
-            while not ended:
-                seen = obs if observe is None else observe.normalize_obs(obs)
-                action, _ = model.predict(seen, deterministic=greedy)
-                obs, _, terminated, truncated, info = env.step(action)
-                ended = terminated or truncated
-            result[names[info["event"]]][i] += 1
-            result["steps"][i] += info["steps"]
-    result["mean_steps"] = result["steps"] / trials
-    return result
+    k = model_seed - config.seed
+    path = Path(run) / f"model-seed{model_seed}.zip"
+    if not path.is_file():
+        raise ConfigError(f"{path}: no saved model (the docs' runs are committed without)")
+    model = getattr(sb3, config.algorithm.upper()).load(path, device="cpu")
+    observe = None
+    if config.normalize:
+        stats = Path(run) / f"vecnormalize-seed{model_seed}.pkl"
+        if not stats.is_file():
+            raise ConfigError(f"{stats}: no saved VecNormalize statistics for {path.name}")
+        observe = VecNormalize.load(str(stats), vec_env(dataclasses.replace(
+            config, normalize=False), 1, seed, {}))  # fmt: skip
+        observe.training = False
+    env = ArmEnv(config.scene or None, config.control, config.max_torque)
+    env.np_random = evaluation_rng(seed, k)
+    set_random_seed(seed + k)
+    for _ in range(trials):
+        obs, _ = env.reset()
+        path = [env.sim.q[0].copy()] if record else None
+        ended = False
+        while not ended:
+            seen = obs if observe is None else observe.normalize_obs(obs)
+            action, _ = model.predict(seen, deterministic=greedy)
+            obs, _, terminated, truncated, info = env.step(action)
+            ended = terminated or truncated
+            if record:
+                path.append(env.sim.q[0].copy())
+        yield info, path
