@@ -28,9 +28,21 @@ __all__ = [
     "load_scene",
 ]
 
-if "armrl/TwoLinkReach-v0" not in gym.registry:
-    gym.register(
-        id="armrl/TwoLinkReach-v0",
-        entry_point="armrl.envs.arm_env:ArmEnv",
-        vector_entry_point="armrl.envs.vector_env:ArmVectorEnv",
-    )
+# Gymnasium ids of the packaged scenes (``gymnasium.make(id)`` / ``make_vec``); any other
+# scene or URDF is ``scene=...`` to any of them
+ENV_IDS = {
+    "armrl/TwoLinkReach-v0": "paper",
+    "armrl/TwoLinkVerticalReach-v0": "vertical",
+    "armrl/ThreeLinkReach-v0": "three_link",
+    "armrl/FourLinkReach-v0": "four_link",
+    "armrl/FiveLinkReach-v0": "five_link",
+}
+for _id, _scene in ENV_IDS.items():
+    if _id not in gym.registry:
+        gym.register(
+            id=_id,
+            entry_point="armrl.envs.arm_env:ArmEnv",
+            vector_entry_point="armrl.envs.vector_env:ArmVectorEnv",
+            kwargs={"scene": _scene},
+        )
+del _id, _scene

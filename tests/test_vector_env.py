@@ -6,6 +6,7 @@ import gymnasium
 import numpy as np
 import pinocchio as pin
 import pytest
+from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import armrl
@@ -362,3 +363,26 @@ def test_gymnasiums_checks_on_the_vector_env():
     first, second = runs[0][1], runs[0][2]
     for x, y in zip(first[:4], second[:4], strict=True):
         assert not np.shares_memory(x, y)
+
+
+@pytest.mark.parametrize("env_id", sorted(armrl.ENV_IDS))
+def test_each_packaged_scene_has_an_id_for_make_and_make_vec(env_id):
+    scene = load_scene(armrl.ENV_IDS[env_id])
+    n = scene.arm.n_joints
+    env = gymnasium.make(env_id, control="position")
+    check_env(env.unwrapped)
+    vec = gymnasium.make_vec(env_id, num_envs=2, control="position")
+    assert isinstance(vec, armrl.ArmVectorEnv) and vec.observation_space.shape == (2, 2 * n)
+    assert env.unwrapped.scene.path == vec.scene.path == scene.path
+    obs, _ = env.reset(seed=5)
+    lanes, _ = vec.reset(seed=5)
+    np.testing.assert_array_equal(lanes[0], obs)
+    for action in np.random.default_rng(1).uniform(-0.5, 0.5, (6, n)).astype(np.float32):
+        obs, reward, terminated, truncated, _ = env.step(action)
+        lanes, rewards, *_ = vec.step(np.stack([action, action]))
+        np.testing.assert_array_equal(lanes[0], obs)
+        assert rewards[0] == reward
+        if terminated or truncated:
+            break
+    other = gymnasium.make(env_id, scene="paper").unwrapped  # scene= still picks any scene
+    assert other.scene.arm.n_joints == 2
