@@ -20,6 +20,7 @@ __all__ = [
     "ArmEnv",
     "ArmVectorEnv",
     "ConfigError",
+    "ENV_IDS",
     "PlanarModelError",
     "Scene",
     "SceneError",

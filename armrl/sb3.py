@@ -72,6 +72,8 @@ class ArmVecEnv(VecEnv):
         self.env = ArmVectorEnv(num_envs, scene, control, max_torque, AutoresetMode.SAME_STEP,
                                 render_mode, threads)  # fmt: skip
         super().__init__(num_envs, self.env.single_observation_space, self.env.single_action_space)
+        # SB3's VecEnv keeps only render_modes; VecVideoRecorder reads render_fps here
+        self.metadata = {**self.metadata, "render_fps": self.env.metadata["render_fps"]}
         self._actions: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:

@@ -198,7 +198,7 @@ def test_sac_runs_and_evaluate_gives_model_k_seed_ks_starts(tmp_path, capsys):
     trials = 25
     result = evaluate_baseline(out, trials, greedy=True, seed=7)
     scene = load_scene(None)
-    lengths = set()
+    lengths, model0 = set(), []
     for k in range(2):
         model, env = SAC.load(out / f"model-seed{k}.zip", device="cpu"), ArmEnv(scene, "position")
         ends = dict.fromkeys(("goal", "collision", "joint_limit", "timeout", "blowup"), 0)
@@ -210,6 +210,8 @@ def test_sac_runs_and_evaluate_gives_model_k_seed_ks_starts(tmp_path, capsys):
             ends[info["event"]] += 1
             steps += info["steps"]
             lengths.add(info["steps"])
+            if k == 0:
+                model0.append((info["steps"], info["event"]))
         counts = [result[key][k] for key in ("successes", "collisions", "joint_limits")]
         assert counts + [result["timeouts"][k], result["blowups"][k]] == list(ends.values())
         assert result["steps"][k] == steps
@@ -218,10 +220,9 @@ def test_sac_runs_and_evaluate_gives_model_k_seed_ks_starts(tmp_path, capsys):
     seed, recorded = baseline_trials(out, trials, seed=7)
     assert seed == 0 and len(recorded) == trials
     starts = evaluation_starts(scene, trials, seed=7, lane=0)
-    for (path, _), start in zip(recorded, starts, strict=True):
+    for (path, event), start, mine in zip(recorded, starts, model0, strict=True):
         np.testing.assert_array_equal(path[0], start)
-    assert sum(len(path) - 1 for path, _ in recorded) == result["steps"][0]
-    assert sum(event == "goal" for _, event in recorded) == result["successes"][0]
+        assert (len(path) - 1, event) == mine  # each trial's length and end
     html = tmp_path / "replay.html"
     capsys.readouterr()
     assert main(["view", str(out), "--trials", "3", "--seed", "7", "--html", str(html)]) == 0

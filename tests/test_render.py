@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import subprocess
 import sys
 
@@ -9,6 +10,7 @@ import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import armrl
 from armrl.envs import ArmEnv, ArmVectorEnv
@@ -73,26 +75,48 @@ def test_arm_env_renders_rgb_arrays_and_passes_gymnasiums_checks(scene):
             cls(render_mode="depth_array")
 
 
-def test_each_lane_renders_as_the_arm_env_of_its_seed(scene):
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+def test_each_lane_renders_as_the_arm_env_of_its_seed(scene, mode):
+    """Across trial ends and restarts: lane i's frames are those of ``SyncVectorEnv``'s
+    ``ArmEnv`` i, in either autoreset mode."""
     lanes, seed = 3, 11
-    vec = gymnasium.make_vec(
-        "armrl/TwoLinkReach-v0", num_envs=lanes, render_mode="rgb_array", control="torque"
-    )
+    vec = gymnasium.make_vec("armrl/TwoLinkReach-v0", num_envs=lanes, render_mode="rgb_array",
+                             control="torque", autoreset_mode=mode)  # fmt: skip
     assert vec.metadata["render_fps"] == pytest.approx(20.0)
-    envs = [ArmEnv(scene, "torque", render_mode="rgb_array") for _ in range(lanes)]
+    with pytest.raises(RuntimeError, match="reset"):
+        vec.render()
+    envs = SyncVectorEnv(
+        [lambda: ArmEnv(scene, "torque", render_mode="rgb_array") for _ in range(lanes)],
+        autoreset_mode=AutoresetMode(mode),
+    )
     vec.reset(seed=seed)
-    for i, env in enumerate(envs):
-        env.reset(seed=seed + i)
+    envs.reset(seed=seed)
     rng = np.random.default_rng(0)
-    for _ in range(4):
-        actions = rng.uniform(-0.3, 0.3, (lanes, scene.arm.n_joints)).astype(np.float32)
-        vec.step(actions)
-        for env, action in zip(envs, actions, strict=True):
-            env.step(action)
+    ended = 0
+    for _ in range(40):
+        actions = rng.uniform(-1, 1, (lanes, scene.arm.n_joints)).astype(np.float32)
+        _, _, terminated, truncated, _ = vec.step(actions)
+        envs.step(actions)
+        ended += int((terminated | truncated).sum())
         frames = vec.render()
         assert len(frames) == lanes
-        for frame, env in zip(frames, envs, strict=True):
-            assert np.array_equal(frame, env.render())
+        for frame, theirs in zip(frames, envs.render(), strict=True):
+            assert np.array_equal(frame, theirs)
+    assert ended >= 5  # the frames were compared across several restarts
+
+
+def test_an_env_that_rendered_can_be_copied(scene):
+    env = ArmVectorEnv(2, scene, render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    twin = copy.deepcopy(env)  # matplotlib's canvas does not copy: it is made again
+    for a, b in zip(twin.render(), first, strict=True):
+        assert np.array_equal(a, b)
+    single = ArmEnv(scene, render_mode="rgb_array")
+    single.reset(seed=1)
+    assert np.array_equal(copy.deepcopy(single).render(), single.render())
+    env.close()
+    assert np.array_equal(env.render()[0], first[0])  # made again after close
 
 
 def test_record_video_writes_a_trial(tmp_path):
@@ -118,7 +142,7 @@ def test_record_video_writes_a_trial(tmp_path):
         assert clip.duration == pytest.approx((steps + 1) / 20.0, abs=0.1)
 
 
-def test_sb3_vec_env_tiles_the_lanes_frames():
+def test_sb3_vec_env_tiles_the_lanes_frames(tmp_path):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env.base_vec_env import tile_images
 
@@ -131,6 +155,19 @@ def test_sb3_vec_env_tiles_the_lanes_frames():
     assert len(images) == 4 and all(image.shape == (480, 480, 3) for image in images)
     picture = env.render()
     assert picture.shape == (960, 960, 3) and np.array_equal(picture, tile_images(images))
+    pytest.importorskip("moviepy")
+    from moviepy import VideoFileClip
+    from stable_baselines3.common.vec_env import VecVideoRecorder
+
+    recorder = VecVideoRecorder(env, str(tmp_path), lambda step: step == 0, video_length=10)
+    assert recorder.frames_per_sec == pytest.approx(20.0)  # a frame a control step
+    recorder.reset()
+    for _ in range(10):
+        recorder.step(np.zeros((4, 2), dtype=np.float32))
+    recorder.close()
+    (video,) = tmp_path.glob("*.mp4")
+    with VideoFileClip(str(video)) as clip:
+        assert clip.size == [960, 960] and clip.duration == pytest.approx(11 / 20.0, abs=0.1)
     plain = make_vec_env(2)
     plain.reset()
     assert plain.get_images() == [None, None]

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from armrl.envs.info import event_hit
-from armrl.envs.render import RENDER_MODES, FrameRenderer, check_render_mode, render_fps
+from armrl.envs.render import RENDER_MODES, EnvFrames, render_fps
 from armrl.envs.spaces import action_scale, action_space, observation_space, physical
 from armrl.model.scene import Scene, load_scene
 from armrl.sim import BatchSim, StartSampler, StepResult
@@ -83,7 +83,7 @@ class ArmEnv(gym.Env):
         scene).  ``armrl train --view`` streams training to a browser.
     """
 
-    metadata = {"render_modes": RENDER_MODES, "render_fps": 20.0}
+    metadata = {"render_modes": RENDER_MODES}
 
     def __init__(
         self,
@@ -92,8 +92,8 @@ class ArmEnv(gym.Env):
         max_torque: float | None = None,
         render_mode: str | None = None,
     ) -> None:
-        check_render_mode(render_mode)
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self._frames = EnvFrames(self.scene, render_mode)
         self.control, self.render_mode = control, render_mode
         self.metadata = {**self.metadata, "render_fps": render_fps(self.scene)}
         self.sim = BatchSim(self.scene, batch=1, mode=control)
@@ -101,7 +101,6 @@ class ArmEnv(gym.Env):
         self.observation_space = observation_space(self.scene)
         self.action_space = action_space(self.scene.arm.n_joints)
         self._starts: StartSampler | None = None
-        self._renderer: FrameRenderer | None = None
 
     def _obs(self) -> np.ndarray:
         obs = np.empty(2 * self.sim.n)
@@ -151,12 +150,9 @@ class ArmEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         """With ``render_mode="rgb_array"``, the arm as it is now: ``(480, 480, 3)``
         ``uint8``.  Without a render mode, ``None`` and Gymnasium's warning."""
-        if self.render_mode is None:
-            gym.logger.warn(
-                "render() without a render mode: "
-                'gymnasium.make("armrl/TwoLinkReach-v0", render_mode="rgb_array")'
-            )
-            return None
-        if self._renderer is None:
-            self._renderer = FrameRenderer(self.scene)
-        return self._renderer.frame(self.sim.q[0], int(self.sim.steps[0]))
+        frames = self._frames(self.sim.q, self.sim.steps)
+        return None if frames is None else frames[0]
+
+    def close(self) -> None:
+        """Release the renderer's canvas, if :meth:`render` made one."""
+        self._frames.close()

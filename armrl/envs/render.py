@@ -9,6 +9,7 @@ first use, so the environments import without it.
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 
 from armrl.model.scene import Scene
@@ -84,8 +85,9 @@ class FrameRenderer:
             ax.plot([], [], color=ARM, lw=5, solid_capstyle="round", animated=True)[0]
             for _ in range(links)
         ]
+        # the base is drawn over the links that start at it, so it is redrawn a frame too
         self._base = ax.plot(*scene.arm.base_xy, "s", color="0.15", ms=7, animated=True)[0]
-        self._tip = ax.plot([], [], "o", color="crimson", ms=5, zorder=6, animated=True)[0]
+        self._tip = ax.plot([], [], "o", color="crimson", ms=5, animated=True)[0]
         self._text = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", animated=True)
         self._axes = ax
 
@@ -101,4 +103,43 @@ class FrameRenderer:
         self._canvas.restore_region(self._background)
         for artist in (*self._links, self._base, self._tip, self._text):
             self._axes.draw_artist(artist)
-        return np.array(self._canvas.buffer_rgba())[..., :3]
+        return np.ascontiguousarray(np.asarray(self._canvas.buffer_rgba())[..., :3])
+
+
+class EnvFrames:
+    """The frames an environment's ``render`` returns: built on first use, dropped by
+    :meth:`close` and when the environment is copied or pickled (matplotlib's canvas
+    does not pickle), and rebuilt when asked for again.
+
+    Parameters
+    ----------
+    scene
+        The environment's scene.
+    render_mode
+        ``None`` or ``"rgb_array"`` (:func:`check_render_mode`).
+    """
+
+    def __init__(self, scene: Scene, render_mode: str | None) -> None:
+        check_render_mode(render_mode)
+        self.scene, self.render_mode = scene, render_mode
+        self._renderer: FrameRenderer | None = None
+
+    def __call__(self, q: np.ndarray, steps: np.ndarray) -> list[np.ndarray] | None:
+        """A frame per lane of the angles ``q`` ``(B, n)`` after ``steps`` ``(B,)``; without
+        a render mode ``None``, with Gymnasium's warning."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() without a render mode: make the environment with "
+                'render_mode="rgb_array" (gymnasium.make or make_vec)'
+            )
+            return None
+        if self._renderer is None:
+            self._renderer = FrameRenderer(self.scene)
+        return [self._renderer.frame(a, int(k)) for a, k in zip(q, steps, strict=True)]
+
+    def close(self) -> None:
+        """Release the canvas."""
+        self._renderer = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_renderer": None}

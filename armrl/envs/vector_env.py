@@ -5,14 +5,13 @@ from __future__ import annotations
 import os
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from armrl.envs.info import lane_info
-from armrl.envs.render import RENDER_MODES, FrameRenderer, check_render_mode, render_fps
+from armrl.envs.render import RENDER_MODES, EnvFrames, render_fps
 from armrl.envs.spaces import action_scale, action_space, observation_space, physical
 from armrl.model.scene import Scene, load_scene
 from armrl.sim import BatchSim, StartSampler, StepResult
@@ -26,7 +25,7 @@ class ArmVectorEnv(VectorEnv):
     The task, spaces, rewards and events are :class:`~armrl.envs.ArmEnv`'s; a step of all
     lanes is one call of the batched simulator (its compiled kernel on the numba backend),
     with Python touching only the lanes whose trial ended.  Registered as the vector entry
-    point of ``armrl/TwoLinkReach-v0``, so that
+    point of every id of ``armrl.ENV_IDS`` (``armrl/TwoLinkReach-v0``, ...), so that
     ``gymnasium.make_vec("armrl/TwoLinkReach-v0", num_envs=N, control=...)`` builds it.
 
     Autoreset
@@ -70,11 +69,7 @@ class ArmVectorEnv(VectorEnv):
         Threads the lanes are split over (0: every core; :class:`~armrl.sim.BatchSim`).
     """
 
-    metadata = {
-        "render_modes": RENDER_MODES,
-        "render_fps": 20.0,
-        "autoreset_mode": AutoresetMode.NEXT_STEP,
-    }
+    metadata = {"render_modes": RENDER_MODES, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(
         self,
@@ -86,11 +81,11 @@ class ArmVectorEnv(VectorEnv):
         render_mode: str | None = None,
         threads: int = 0,
     ) -> None:
-        check_render_mode(render_mode)
         mode = AutoresetMode(autoreset_mode)
         if mode not in MODES:
             raise ValueError(f"autoreset_mode must be one of {[m.value for m in MODES]}")
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self._frames = EnvFrames(self.scene, render_mode)
         self.metadata = {**self.metadata, "autoreset_mode": mode,
                          "render_fps": render_fps(self.scene)}  # fmt: skip
         self.num_envs, self.control, self.render_mode = num_envs, control, render_mode
@@ -104,7 +99,6 @@ class ArmVectorEnv(VectorEnv):
         self._high = self.single_observation_space.high
         self._done = np.zeros(num_envs, dtype=bool)
         self._starts: StartSampler | None = None
-        self._renderer: FrameRenderer | None = None
 
     def _obs(self) -> np.ndarray:
         # a lane stopped at a limit or in contact lies a hair outside its bounds
@@ -204,19 +198,14 @@ class ArmVectorEnv(VectorEnv):
     def render(self) -> tuple[np.ndarray, ...] | None:
         """With ``render_mode="rgb_array"``, every lane's arm as it is now: ``B`` frames
         ``(480, 480, 3)`` ``uint8`` (about 2 ms each).  Without a render mode, ``None``
-        and Gymnasium's warning."""
-        if self.render_mode is None:
-            gym.logger.warn(
-                "render() without a render mode: gymnasium.make_vec("
-                '"armrl/TwoLinkReach-v0", num_envs=N, render_mode="rgb_array")'
-            )
-            return None
-        if self._renderer is None:
-            self._renderer = FrameRenderer(self.scene)
-        steps = self.sim.steps
-        return tuple(
-            self._renderer.frame(q, int(k)) for q, k in zip(self.sim.q, steps, strict=True)
-        )
+        and Gymnasium's warning.  Before the first :meth:`reset`, ``RuntimeError``, as
+        :meth:`step`."""
+        if self._starts is None:
+            raise RuntimeError("render: call reset() first")
+        frames = self._frames(self.sim.q, self.sim.steps)
+        return None if frames is None else tuple(frames)
 
     def close(self, **kwargs: Any) -> None:
-        """Nothing to release: the lanes live in this process."""
+        """Release the renderer's canvas, if :meth:`render` made one (the lanes live in
+        this process)."""
+        self._frames.close()

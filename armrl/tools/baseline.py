@@ -467,8 +467,9 @@ def baseline_trials(
 ) -> tuple[int, list[tuple[np.ndarray, str]]]:
     """The greedy trials of a baseline run's first finished seed, recorded for a replay
     (``armrl view``): that seed and, per trial, its joint angles ``(T + 1, n)`` from the
-    start and its event.  The trials are those of :func:`evaluate_baseline` with
-    ``seed`` (the starts of a CMAC run's lane 0 in ``armrl view --seed``)."""
+    start and its event.  They are that model's trials in :func:`evaluate_baseline` with
+    the same ``seed``: for a run whose first seed is ``config.seed``, the starts a CMAC
+    run's lane 0 replays in ``armrl view --seed``."""
     model_seed = _models(run)[0]
     recorded = _trials(run, model_seed, trials, True, seed, record=True)
     return model_seed, [(np.array(path), info["event"]) for info, path in recorded]
@@ -498,15 +499,15 @@ def _trials(
 
     config = read_baseline(run)
     k = model_seed - config.seed
-    path = Path(run) / f"model-seed{model_seed}.zip"
-    if not path.is_file():
-        raise ConfigError(f"{path}: no saved model (the docs' runs are committed without)")
-    model = getattr(sb3, config.algorithm.upper()).load(path, device="cpu")
+    saved = Path(run) / f"model-seed{model_seed}.zip"
+    if not saved.is_file():
+        raise ConfigError(f"{saved}: no saved model (the docs' runs are committed without)")
+    model = getattr(sb3, config.algorithm.upper()).load(saved, device="cpu")
     observe = None
     if config.normalize:
         stats = Path(run) / f"vecnormalize-seed{model_seed}.pkl"
         if not stats.is_file():
-            raise ConfigError(f"{stats}: no saved VecNormalize statistics for {path.name}")
+            raise ConfigError(f"{stats}: no saved VecNormalize statistics for {saved.name}")
         observe = VecNormalize.load(str(stats), vec_env(dataclasses.replace(
             config, normalize=False), 1, seed, {}))  # fmt: skip
         observe.training = False
