@@ -99,7 +99,11 @@ def test_runs_of_some_seeds_each_merge_into_the_whole_run(tmp_path, sequential, 
     with pytest.raises(ConfigError, match="its control, max_torque differ from"):
         merge_baselines([first, other], tmp_path / "x")
     summary = json.loads((first / "summary.json").read_text())
-    summary["complete"] = False
+    del summary["complete"]  # as a summary written before the key existed
+    (first / "summary.json").write_text(json.dumps(summary))
+    merge_baselines([first, last], tmp_path / "old")
+    assert finished_seeds(tmp_path / "old") == [0, 1, 2]
+    del summary["seeds"]["1"]  # as a run stopped in its second seed
     (first / "summary.json").write_text(json.dumps(summary))
     with pytest.raises(ConfigError, match="stopped before its last seed ended"):
         merge_baselines([first, last], tmp_path / "x")

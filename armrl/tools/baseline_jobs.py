@@ -32,6 +32,7 @@ from armrl.config import from_table, to_table
 from armrl.errors import ConfigError
 from armrl.tools.baseline import (
     BaselineConfig,
+    finished_seeds,
     read_baseline,
     resolved,
     train_baseline,
@@ -51,7 +52,7 @@ def check_parts(
     """The configuration of the run that baseline runs of one setting and different seeds
     make up, and their summaries; nothing is written.
 
-    Every part must have finished its seeds (``complete`` in its summary), and their
+    Every part must have finished its seeds (all in its summary), and their
     configurations must agree but for ``seed`` and ``seeds``, as must the versions of SB3
     and torch they trained with and the keyword arguments SB3 was given.  Their seeds must
     not overlap.  The run's configuration is theirs with ``seed`` their lowest and
@@ -71,11 +72,13 @@ def check_parts(
         path = part / "summary.json"
         if not path.is_file():
             raise ConfigError(f"{part}: no summary.json (no seed finished training)")
-        summary = json.loads(path.read_text())
-        if not summary.get("complete"):
+        summary, config_of = json.loads(path.read_text()), read_baseline(part)
+        # every seed it was given finished: its summary's "complete" (which a summary
+        # written before that key existed lacks)
+        if finished_seeds(part) != list(range(config_of.seed, config_of.seed + config_of.seeds)):
             raise ConfigError(f"{part}: stopped before its last seed ended (not complete)")
         summaries.append(summary)
-        configs.append(read_baseline(part))
+        configs.append(config_of)
     first, first_summary = configs[0], summaries[0]
     seeds: set[str] = set()
     for part, mine, summary in zip(parts, configs, summaries, strict=True):
