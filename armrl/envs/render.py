@@ -19,15 +19,6 @@ ARM = "#1f5fa8"  # blue of the links in a frame
 RENDER_MODES = ["rgb_array"]
 
 
-def check_render_mode(render_mode: str | None) -> None:
-    """Refuse a ``render_mode`` the environments do not have, saying which they do."""
-    if render_mode is not None and render_mode not in RENDER_MODES:
-        raise ValueError(
-            f"render_mode {render_mode!r} is not supported: None or 'rgb_array' "
-            "(armrl train --view streams training to a browser)"
-        )
-
-
 def render_fps(scene: Scene) -> float:
     """Frames per second of real time: one frame a control step of ``scene``."""
     return 1.0 / (scene.config.sim.dt * scene.config.sim.substeps)
@@ -116,11 +107,15 @@ class EnvFrames:
     scene
         The environment's scene.
     render_mode
-        ``None`` or ``"rgb_array"`` (:func:`check_render_mode`).
+        ``None`` or ``"rgb_array"``; any other is refused, naming those.
     """
 
     def __init__(self, scene: Scene, render_mode: str | None) -> None:
-        check_render_mode(render_mode)
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(
+                f"render_mode {render_mode!r} is not supported: None or 'rgb_array' "
+                "(armrl train --view streams training to a browser)"
+            )
         self.scene, self.render_mode = scene, render_mode
         self._renderer: FrameRenderer | None = None
 
