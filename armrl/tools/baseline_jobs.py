@@ -32,7 +32,6 @@ from armrl.config import from_table, to_table
 from armrl.errors import ConfigError
 from armrl.tools.baseline import (
     BaselineConfig,
-    finished_seeds,
     read_baseline,
     resolved,
     train_baseline,
@@ -75,7 +74,8 @@ def check_parts(
         summary, config_of = json.loads(path.read_text()), read_baseline(part)
         # every seed it was given finished: its summary's "complete" (which a summary
         # written before that key existed lacks)
-        if finished_seeds(part) != list(range(config_of.seed, config_of.seed + config_of.seeds)):
+        given = range(config_of.seed, config_of.seed + config_of.seeds)
+        if sorted(int(seed) for seed in summary["seeds"]) != list(given):
             raise ConfigError(f"{part}: stopped before its last seed ended (not complete)")
         summaries.append(summary)
         configs.append(config_of)
